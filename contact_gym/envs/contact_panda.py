@@ -190,18 +190,33 @@ class ContactPandaEnv(gym.Env):
     def _make_base_spec(self) -> mujoco.MjSpec:
         spec = scene.build_base_spec(self.scene_cfg, self.camera_cfg, self.robot_cfg)
         control.add_impedance_actuators(spec, self.impedance_cfg)
-        self._add_fixtures(spec)
         return spec
 
-    def _add_fixtures(self, spec: mujoco.MjSpec) -> None:
-        """Hook for task environments: add fixed task geometry (group GROUP_FIXTURES)."""
+    # Hooks for task environments -------------------------------------------------------
+    def _add_episode_fixtures(self, spec: mujoco.MjSpec) -> None:
+        """Add this episode's fixed task geometry to ``spec`` (geom group GROUP_FIXTURES,
+        contype/conaffinity ``robot.WORLD_*``). Called by ``_build`` before compiling."""
 
     def _fixture_bodies(self) -> set[int]:
+        """Body ids (in ``self.model``) whose geoms count as partner kind "fixture"."""
         return set()
+
+    def _task_observation_space(self) -> dict[str, spaces.Space]:
+        """Extra observation entries of a task env (added to the Dict space)."""
+        return {}
+
+    def _task_observation(self) -> dict[str, np.ndarray]:
+        """Values of the extra observation entries, each frame."""
+        return {}
+
+    def _task_reward(self, info: dict) -> tuple[float, bool]:
+        """(reward, terminated) of a task env; may add keys such as ``is_success`` to info."""
+        return 0.0, False
 
     def _build(self, sample: scene.SceneSample) -> None:
         spec = self._base_spec.copy()
         scene.add_objects(spec, sample, self._ee_in_hand, self.robot_cfg.compensate_payload)
+        self._add_episode_fixtures(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.sample = sample
@@ -235,7 +250,9 @@ class ContactPandaEnv(gym.Env):
             "ee_pixel": spaces.Box(-1e4, 1e4, (2,), np.float32),
             "held_mask": spaces.Box(0, 1, (h, w), np.uint8),
         }
-        return spaces.Dict({k: all_spaces[k] for k in self.obs_keys})
+        chosen = {k: all_spaces[k] for k in self.obs_keys}
+        chosen.update(self._task_observation_space())
+        return spaces.Dict(chosen)
 
     # ------------------------------------------------------------------ reset
     def _sample_start(self, rng: np.random.Generator) -> np.ndarray:
@@ -333,10 +350,6 @@ class ContactPandaEnv(gym.Env):
         truncated = diverged or self._frame >= self.episode_frames
         return obs, reward, terminated, truncated, info
 
-    def _task_reward(self, info: dict) -> tuple[float, bool]:
-        """Hook for task environments: (reward, terminated)."""
-        return 0.0, False
-
     def _save_state(self) -> np.ndarray:
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         state = np.empty(mujoco.mj_stateSize(self.model, spec))
@@ -418,6 +431,7 @@ class ContactPandaEnv(gym.Env):
             obs["ee_pixel"] = np.clip(ee_uv[0], -1e4, 1e4).astype(np.float32)
         if "held_mask" in self.obs_keys:
             obs["held_mask"] = self.render_held_mask()
+        obs.update(self._task_observation())
         contacts = self.extractor.extract(self.data, self.K, T, depth, self.cfg.visibility_tol)
         h, w = depth.shape
         cmap = con.contact_map(contacts, h, w)
