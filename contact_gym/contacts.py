@@ -19,7 +19,7 @@ from contact_gym.camera import in_image, project
 PARTNER_KINDS = ("table", "floor", "object", "fixture", "robot", "other")
 
 
-@dataclass
+@dataclass(eq=False)
 class ContactSet:
     """Extrinsic contacts of one frame, one row per contact point.
 
@@ -63,6 +63,15 @@ class ContactSet:
 
     def __len__(self) -> int:
         return int(self.pos_world.shape[0])
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, ContactSet):
+            return NotImplemented
+        return all(
+            np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)
+        )
+
+    __hash__ = None  # mutable arrays inside
 
     @classmethod
     def empty(cls) -> ContactSet:

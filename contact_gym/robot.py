@@ -37,7 +37,12 @@ ROBOT_BODY_PREFIX = "panda0_"
 BASE_BODY = "panda0_link0"
 HAND_BODY = "panda0_link7"
 FINGER_BODIES = ("panda0_leftfinger", "panda0_rightfinger")
-EE_SITE = "end_effector"
+ASSET_EE_SITE = "end_effector"
+#: Our TCP: centred between the finger pads. The asset's ``end_effector`` site (z = 0.210 m
+#: on link 7) sits 4 cm above the tips of its elongated fingers, which would hold objects
+#: so high that small ones could never touch the table before the fingers do.
+EE_SITE = "tcp"
+TCP_Z = 0.226
 
 #: Real Panda joint torque limits, N m (Franka "control parameters" documentation).
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
@@ -134,8 +139,8 @@ def load_panda_spec(cfg: RobotConfig | None = None) -> mujoco.MjSpec:
 
     Adds one torque motor per arm joint (``torque_j1`` ... ``torque_j7``, control in N m),
     two finger position servos (``finger_left``/``finger_right``, control = opening in m),
-    and leaves the end-effector site ``end_effector`` (the TCP between the fingertips,
-    z axis pointing out of the gripper).
+    and the end-effector site ``tcp`` (between the finger pads, z axis pointing out of the
+    gripper, y along the finger travel).
     """
     cfg = cfg or RobotConfig()
     spec = mujoco.MjSpec.from_string(panda_mjcf())
@@ -143,6 +148,10 @@ def load_panda_spec(cfg: RobotConfig | None = None) -> mujoco.MjSpec:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.noslip_iterations = 0
 
+    asset_site = spec.site(ASSET_EE_SITE)
+    spec.body(HAND_BODY).add_site(
+        name=EE_SITE, pos=[0.0, 0.0, TCP_Z], quat=asset_site.quat, size=[0.005, 0.005, 0.005]
+    )
     for body in spec.bodies:
         if body.name.startswith(ROBOT_BODY_PREFIX):
             body.gravcomp = 1.0

@@ -8,9 +8,10 @@ independent x-y and z processes:
   target back to its boundary when the target leaves it. Inside, the x-y target is a
   Wiener process.
 * z: theta = 1, sigma = 0.05, drifting to a fixed height above the table. The paper says
-  0.2 m without naming its EE frame; our EE is the TCP between the fingertips, 0.103 m
-  below the flange, and we default to 0.1 m (TCP), i.e. ~0.2 m at the flange. With the TCP
-  at 0.2 m only ~3% of frames showed contact in our measurement, against ~12% at 0.1 m.
+  0.2 m without naming its EE frame; our EE is the TCP between the finger pads, 0.119 m
+  below the flange, and we default to 0.1 m (TCP), i.e. ~0.22 m at the flange. Measured
+  over 3 episodes (450 frames, seeds 0-2): TCP at 0.2 m gave contact in 10% of frames,
+  at 0.1 m in 31%.
 
 The policy emits *displacements* of the desired position, so it plugs into any
 ContactPanda env: in ``action_mode="tick"`` it returns one 50 Hz displacement per control

@@ -46,6 +46,14 @@ PROPRIO_SLICES = {
     "ee_quat": slice(17, 21),
 }
 PROPRIO_DIM = 21
+#: Finite bounds of the proprio Box (far outside what the arm reaches: rad, rad/s, m).
+PROPRIO_BOUND = 1e3
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADCTRL,
+)
 
 
 @dataclass
@@ -246,7 +254,7 @@ class ContactPandaEnv(gym.Env):
         all_spaces = {
             "depth": spaces.Box(0.0, self.camera_cfg.max_depth, (h, w), np.float32),
             "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
-            "proprio": spaces.Box(-np.inf, np.inf, (PROPRIO_DIM,), np.float32),
+            "proprio": spaces.Box(-PROPRIO_BOUND, PROPRIO_BOUND, (PROPRIO_DIM,), np.float32),
             "ee_pixel": spaces.Box(-1e4, 1e4, (2,), np.float32),
             "held_mask": spaces.Box(0, 1, (h, w), np.uint8),
         }
@@ -303,13 +311,16 @@ class ContactPandaEnv(gym.Env):
         return obs, info
 
     # ------------------------------------------------------------------ stepping
+    def _instability_count(self) -> int:
+        return sum(int(self.data.warning[w].number) for w in _INSTABILITY_WARNINGS)
+
     def _advance_tick(self) -> bool:
+        """One control tick; False if the physics diverged (MuJoCo then resets mjData)."""
         self.controller.tick(self.data)
-        warnings_before = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        warnings_before = self._instability_count()
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
         diverged = (
-            self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != warnings_before
-            or not np.isfinite(self.data.qacc).all()
+            self._instability_count() != warnings_before or not np.isfinite(self.data.qacc).all()
         )
         return not diverged
 

@@ -1,0 +1,272 @@
+"""ContactPanda-v0: API conformance, geometry of contacts and images, determinism, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import contact_gym  # noqa: F401  (registers the envs)
+from contact_gym import camera, robot
+from contact_gym.envs import ContactPandaEnv, EnvConfig
+from contact_gym.scene import SceneConfig
+from policies.exploration import OUExplorationPolicy
+
+SMALL = {"width": 80, "height": 60}
+
+
+@pytest.fixture(scope="module")
+def small_env():
+    env = ContactPandaEnv(**SMALL)
+    yield env
+    env.close()
+
+
+def test_gym_make_and_spaces():
+    env = gym.make("ContactPanda-v0", **SMALL, obs_keys=("depth", "rgb", "proprio", "ee_pixel"))
+    obs, info = env.reset(seed=1)
+    assert set(obs) == {"depth", "rgb", "proprio", "ee_pixel"}
+    assert env.observation_space.contains(obs)
+    assert obs["depth"].dtype == np.float32 and obs["depth"].shape == (60, 80)
+    assert obs["rgb"].dtype == np.uint8 and obs["rgb"].shape == (60, 80, 3)
+    for key in ("contacts", "contact_map", "contact_heatmap", "K", "T_cam_world", "held_object"):
+        assert key in info
+    assert info["contact_map"].shape == (60, 80) and info["contact_map"].dtype == np.uint8
+    env.close()
+
+
+def test_gymnasium_env_checker(small_env):
+    check_env(small_env, skip_render_check=True)
+
+
+def test_sb3_env_checker(small_env):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    sb3_check_env(small_env, warn=False)
+
+
+def test_episode_truncates_after_configured_frames():
+    env = ContactPandaEnv(**SMALL, env_config=EnvConfig(episode_seconds=0.5))
+    env.reset(seed=0)
+    truncations = [env.step(np.zeros(3))[3] for _ in range(5)]
+    assert truncations == [False] * 4 + [True]
+    env.close()
+
+
+def _sphere_on_table_env() -> ContactPandaEnv:
+    """No clutter; a 12 cm sphere held exactly at the TCP (larger than the finger reach)."""
+    scene_cfg = SceneConfig(
+        n_objects=0,
+        held_shapes=("sphere",),
+        size_range=(0.12, 0.12),
+        grasp_radius=0.0,
+        grasp_z_range=(0.0, 0.0),
+        settle_time=0.2,
+    )
+    env_cfg = EnvConfig(start_radius=(0.5, 0.5), start_angle=(0.1, 0.1), start_height=(0.12, 0.12))
+    return ContactPandaEnv(scene_config=scene_cfg, env_config=env_cfg)
+
+
+def test_analytic_contact_lands_on_its_pixel():
+    """A held sphere pressed onto the table touches it right below its centre."""
+    env = _sphere_on_table_env()
+    env.reset(seed=0)
+    contacts = None
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.array([0.0, 0.0, -0.05]))
+        if len(info["contacts"]):
+            contacts = info["contacts"]
+            break
+    assert contacts is not None, "the sphere never reached the table"
+    assert set(contacts.partner_kind) == {"table"}
+    centre = env.data.geom_xpos[env.info_ids.held_geom]
+    expected = np.array([centre[0], centre[1], 0.0])
+    assert np.linalg.norm(contacts.pos_world.mean(axis=0) - expected) < 2e-3
+    uv, _ = camera.project(expected, env.K, env.T_cam_world)
+    assert np.linalg.norm(contacts.pixel.mean(axis=0) - uv[0]) < 1.0
+    # Normal points from the table into the held object (up), force is a push.
+    assert np.all(contacts.normal[:, 2] > 0.99)
+    assert np.all(contacts.force_normal > 0)
+    # Seen from above the table, the bottom of a sphere is hidden by the sphere itself.
+    assert contacts.in_image.all() and not contacts.visible.any()
+    env.close()
+
+
+def test_rendered_object_centroid_matches_projection():
+    """Intrinsics and extrinsics agree with the renderer within a pixel."""
+    scene_cfg = SceneConfig(
+        n_objects=1,
+        env_shapes=("sphere",),
+        size_range=(0.04, 0.04),
+        spawn_low=(0.55, -0.25, 0.02),
+        spawn_high=(0.55, -0.25, 0.02),
+        settle_time=0.1,
+    )
+    env = ContactPandaEnv(scene_config=scene_cfg)
+    env.reset(seed=0)
+    geom = env.model.body_geomadr[env.info_ids.object_bodies[0]]
+    seg = env._renderer.render_segmentation(env.data, env.info_ids.camera, env._groups)
+    rows, cols = np.nonzero(seg == geom)
+    assert rows.size > 20
+    uv, z = camera.project(env.data.geom_xpos[geom], env.K, env.T_cam_world)
+    assert np.hypot(cols.mean() - uv[0, 0], rows.mean() - uv[0, 1]) < 1.0
+    depth = env._last_depth
+    front = depth[int(round(uv[0, 1])), int(round(uv[0, 0]))]
+    assert abs(front - (z[0] - 0.02)) < 0.01  # the sphere's front surface, radius 2 cm
+    env.close()
+
+
+def test_camera_conventions():
+    cfg = camera.CameraConfig()
+    env = ContactPandaEnv(**SMALL)
+    env.reset(seed=0)
+    T = env.T_cam_world
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+    # The camera looks at its lookat point: it projects to the image centre, in front.
+    uv, z = camera.project(np.asarray(cfg.lookat), env.K, T)
+    assert np.allclose(uv[0], [(80 - 1) / 2, (60 - 1) / 2], atol=1e-6) and z[0] > 0
+    # World up appears up in the image (smaller v).
+    above, _ = camera.project(np.asarray(cfg.lookat) + [0, 0, 0.1], env.K, T)
+    assert above[0, 1] < uv[0, 1]
+    pts = np.array([[0.5, 0.1, 0.0], [0.3, -0.2, 0.2]])
+    uvs, zs = camera.project(pts, env.K, T)
+    assert np.allclose(camera.backproject(uvs, zs, env.K, T), pts, atol=1e-9)
+    env.close()
+
+
+def test_rollout_no_nan_contacts_and_no_gripper_contacts():
+    """500 exploration steps: finite observations, frequent contact, never the gripper."""
+    env = ContactPandaEnv(width=160, height=120, env_config=EnvConfig(action_mode="tick"))
+    policy = OUExplorationPolicy(seed=0)
+    robot_bodies = set(robot.robot_body_ids(env.model).tolist())
+    frames = with_contact = 0
+    seed = 0
+    obs, _ = env.reset(seed=seed)
+    policy.reset(obs["proprio"][14:17])
+    for _ in range(500):
+        obs, _, _, truncated, info = env.step(policy.act(env))
+        frames += 1
+        assert all(np.isfinite(v).all() for v in obs.values())
+        assert not info["physics_diverged"]
+        contacts = info["contacts"]
+        with_contact += len(contacts) > 0
+        assert "robot" not in set(contacts.partner_kind)
+        # No active MuJoCo contact pairs the held object with any robot body.
+        m, d = env.model, env.data
+        for c in d.contact[: d.ncon] if d.ncon else []:
+            bodies = {int(m.geom_bodyid[c.geom[0]]), int(m.geom_bodyid[c.geom[1]])}
+            if env.info_ids.held_body in bodies:
+                assert not bodies & robot_bodies
+        if truncated:
+            seed += 1
+            obs, _ = env.reset(seed=seed)
+            policy.reset(obs["proprio"][14:17])
+    share = with_contact / frames
+    print(f"share of frames with extrinsic contact: {share:.1%} over {frames} frames")
+    assert share > 0.03
+    env.close()
+
+
+def test_bad_actions(small_env):
+    small_env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN"):
+        small_env.step(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="inf"):
+        small_env.step(np.array([np.inf, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        small_env.step(np.zeros(4))
+    before = small_env.controller.target_pos(small_env.data)
+    small_env.step(np.array([10.0, 0.0, 0.0]))
+    moved = small_env.controller.target_pos(small_env.data) - before
+    assert moved[0] == pytest.approx(small_env.action_space.high[0], abs=1e-9)
+
+
+def test_step_before_reset_raises():
+    env = ContactPandaEnv(**SMALL)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(3))
+    env.close()
+
+
+def test_physics_divergence_truncates_without_corrupt_frame(small_env):
+    small_env.reset(seed=0)
+    m, d = small_env.model, small_env.data
+    body = small_env.info_ids.object_bodies[0]
+    dof = m.jnt_dofadr[m.body_jntadr[body]]
+    d.qvel[dof : dof + 6] = 1e12
+    obs, _, _, truncated, info = small_env.step(np.zeros(3))
+    assert truncated and info["physics_diverged"]
+    assert all(np.isfinite(v).all() for v in obs.values())
+
+
+def test_bad_configuration_is_rejected():
+    with pytest.raises(ValueError, match="obs_keys"):
+        ContactPandaEnv(obs_keys=("depth", "lidar"))
+    with pytest.raises(ValueError, match="action_mode"):
+        EnvConfig(action_mode="joint")
+    with pytest.raises(ValueError, match="size_range"):
+        SceneConfig(size_range=(0.3, 0.1))
+    with pytest.raises(ValueError, match="render_mode"):
+        ContactPandaEnv(render_mode="human")
+
+
+_DETERMINISM_SCRIPT = """
+import hashlib, json, numpy as np
+from contact_gym.envs import ContactPandaEnv, EnvConfig
+from policies.exploration import OUExplorationPolicy
+env = ContactPandaEnv(width=80, height=60, env_config=EnvConfig(action_mode="tick"))
+obs, info = env.reset(seed=7)
+policy = OUExplorationPolicy(seed=7)
+policy.reset(obs["proprio"][14:17])
+h = hashlib.sha256()
+for _ in range(30):
+    obs, _, _, _, info = env.step(policy.act(env))
+    for k in sorted(obs):
+        h.update(obs[k].tobytes())
+    h.update(info["contacts"].pos_world.tobytes())
+    h.update(info["contact_map"].tobytes())
+print(json.dumps({"hash": h.hexdigest(), "n": int(len(info["contacts"]))}))
+"""
+
+
+def test_determinism_across_processes():
+    runs = [
+        json.loads(
+            subprocess.run(
+                [sys.executable, "-c", _DETERMINISM_SCRIPT],
+                check=True,
+                capture_output=True,
+                text=True,
+            )
+            .stdout.strip()
+            .splitlines()[-1]
+        )
+        for _ in range(2)
+    ]
+    assert runs[0] == runs[1]
+
+
+def test_different_seeds_give_different_scenes(small_env):
+    small_env.reset(seed=1)
+    a = small_env.held_object_info()
+    small_env.reset(seed=2)
+    b = small_env.held_object_info()
+    assert a != b
+
+
+def test_held_object_never_collides_with_robot_by_construction(small_env):
+    small_env.reset(seed=0)
+    m = small_env.model
+    held = small_env.info_ids.held_geom
+    for g in range(m.ngeom):
+        if int(m.geom_bodyid[g]) in set(robot.robot_body_ids(m).tolist()):
+            collides = (m.geom_contype[g] & m.geom_conaffinity[held]) or (
+                m.geom_contype[held] & m.geom_conaffinity[g]
+            )
+            assert not collides, mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
