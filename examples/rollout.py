@@ -1,0 +1,106 @@
+"""Run the OU exploration policy for one episode and draw the ground-truth contacts.
+
+Writes ``rollout.mp4`` (the camera view, 10 fps) and ``contact_sheet.png`` (a grid of frames)
+to ``--out``. Visible contacts are filled green dots; occluded ones (hidden from the camera
+by something nearer) are hollow red circles; the EE pixel is a small cyan cross.
+
+    python examples/rollout.py --seed 0 --out outputs/rollout
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import imageio.v2 as imageio
+import numpy as np
+from tqdm import tqdm
+
+from contact_gym.camera import CameraConfig
+from contact_gym.envs import ContactPandaEnv, EnvConfig
+from policies.exploration import OUExplorationPolicy
+
+VISIBLE = (40, 220, 40)
+OCCLUDED = (230, 40, 40)
+
+
+def draw_contacts(rgb: np.ndarray, info: dict, scale: int) -> np.ndarray:
+    """Upscaled copy of ``rgb`` with the frame's contacts and EE pixel drawn on it."""
+    img = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    img = np.ascontiguousarray(img)
+    contacts = info["contacts"]
+    for uv, inside, visible in zip(
+        contacts.pixel, contacts.in_image, contacts.visible, strict=True
+    ):
+        if not inside:
+            continue
+        centre = tuple(int(round(c)) for c in (uv + 0.5) * scale)
+        if visible:
+            cv2.circle(img, centre, 2 * scale, VISIBLE, -1, cv2.LINE_AA)
+        else:
+            cv2.circle(img, centre, 3 * scale, OCCLUDED, max(1, scale // 2), cv2.LINE_AA)
+    eu, ev = ((np.asarray(info["ee_pixel"]) + 0.5) * scale).round().astype(int)
+    cv2.drawMarker(img, (int(eu), int(ev)), (0, 220, 220), cv2.MARKER_CROSS, 4 * scale, 1)
+    return img
+
+
+def contact_sheet(frames: list[np.ndarray], labels: list[str], cols: int = 4) -> np.ndarray:
+    rows = int(np.ceil(len(frames) / cols))
+    h, w = frames[0].shape[:2]
+    sheet = np.full((rows * h, cols * w, 3), 255, np.uint8)
+    for i, (frame, label) in enumerate(zip(frames, labels, strict=True)):
+        r, c = divmod(i, cols)
+        tile = frame.copy()
+        cv2.putText(
+            tile, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+        )
+        sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
+    return sheet
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--frames", type=int, default=150, help="frames to run (10 per second)")
+    parser.add_argument("--out", type=Path, default=Path("outputs/rollout"))
+    parser.add_argument("--scale", type=int, default=2, help="upscaling of the 320x240 view")
+    parser.add_argument("--tiles", type=int, default=12, help="frames in the contact sheet")
+    args = parser.parse_args(argv)
+
+    env = ContactPandaEnv(
+        obs_keys=("depth", "rgb", "proprio", "ee_pixel"),
+        camera_config=CameraConfig(geometry="visual"),
+        env_config=EnvConfig(action_mode="tick"),
+    )
+    policy = OUExplorationPolicy(seed=args.seed)
+    obs, info = env.reset(seed=args.seed)
+    policy.reset(obs["proprio"][14:17])
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    drawn, n_contacts = [], []
+    for _ in tqdm(range(args.frames), desc="rollout", unit="frame"):
+        obs, _, _, truncated, info = env.step(policy.act(env))
+        drawn.append(draw_contacts(obs["rgb"], info, args.scale))
+        n_contacts.append(int(info["contacts"].in_image.sum()))
+        if truncated:
+            break
+    env.close()
+
+    video = args.out / "rollout.mp4"
+    imageio.mimsave(video, drawn, fps=10, macro_block_size=1)
+
+    # Frames with contacts, spread over the episode; all frames if there are too few.
+    with_contact = np.flatnonzero(np.asarray(n_contacts) > 0)
+    pool = with_contact if len(with_contact) >= args.tiles else np.arange(len(drawn))
+    picks = sorted({int(pool[i]) for i in np.linspace(0, len(pool) - 1, args.tiles).round()})
+    labels = [f"t={i / 10:.1f}s  contacts={n_contacts[i]}" for i in picks]
+    sheet = contact_sheet([drawn[i] for i in picks], labels)
+    sheet_path = args.out / "contact_sheet.png"
+    cv2.imwrite(str(sheet_path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    share = np.mean(np.asarray(n_contacts) > 0)
+    print(f"wrote {video} and {sheet_path}; {len(drawn)} frames, contact in {share:.0%} of them")
+
+
+if __name__ == "__main__":
+    main()
