@@ -1,0 +1,207 @@
+"""Observation wrappers that expose contact estimates to agents.
+
+:class:`Im2ContactObservation` adds, to a ContactPanda (or task) env's Dict observation:
+
+* ``obs["contact_heatmap"]``: a contact probability map, either the crop around the EE
+  pixel (the im2contact window, downsampled) or the whole frame downsampled; float32 in
+  [0, 1].
+* ``obs["contact_points"]``: the top-K contact points, (K, 6) float32 rows of
+  ``(u / W, v / H, score, x, y, z)``: the normalized pixel, the score, and the 3D point in
+  the world frame (m), back-projected through the depth image. Unused rows are zero.
+
+``source="model"`` runs the im2contact model (:class:`perception.predictor.Im2Contact`,
+the shipped weights by default); ``source="ground_truth"`` uses the env's own contacts
+(``info["contact_heatmap"]`` and ``info["contacts"]``), so both are interchangeable.
+``info["contact_metrics"]`` reports online precision/recall of the points against the
+ground truth (the paper's matching: Hungarian, matches under 15 px).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from contact_gym.camera import backproject
+from perception.metrics import match, nms
+
+SOURCES = ("ground_truth", "model")
+HEATMAP_MODES = ("crop", "full")
+CROP_SIZE = (90, 110)  # rows x cols, the paper's window
+
+
+def crop_top_left(ee_uv: np.ndarray, image_hw: tuple[int, int], crop_hw=CROP_SIZE):
+    """Top-left (row, col) of the crop window centred on ``ee_uv``, clamped into the image."""
+    h, w = image_hw
+    ch, cw = crop_hw
+    top = int(np.floor(ee_uv[1] + 0.5)) - ch // 2
+    left = int(np.floor(ee_uv[0] + 0.5)) - cw // 2
+    return int(np.clip(top, 0, max(0, h - ch))), int(np.clip(left, 0, max(0, w - cw)))
+
+
+class Im2ContactObservation(gym.ObservationWrapper):
+    """Add a contact heatmap and top-K contact points to the observation.
+
+    Parameters
+    ----------
+    env:
+        A ContactPanda-family env (Dict observations, ground truth in ``info``).
+    source:
+        ``"ground_truth"`` or ``"model"``.
+    predictor:
+        An ``Im2Contact`` instance for ``source="model"``; None loads the shipped weights.
+    heatmap:
+        ``"crop"`` (the 90x110 EE window) or ``"full"`` (the whole frame).
+    heatmap_size:
+        (rows, cols) the heatmap is resized to, px.
+    top_k:
+        Number of contact points in ``obs["contact_points"]``.
+    drop_keys:
+        Keys of the wrapped observation to remove (e.g. ``("depth",)`` so that an agent
+        only sees the contact summary and proprioception).
+    match_threshold_px:
+        Distance under which a point matches a ground-truth contact, for the online metrics.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        source: str = "ground_truth",
+        predictor: Any | None = None,
+        heatmap: str = "crop",
+        heatmap_size: tuple[int, int] = (45, 55),
+        top_k: int = 5,
+        drop_keys: tuple[str, ...] = (),
+        match_threshold_px: float = 15.0,
+    ):
+        super().__init__(env)
+        if source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+        if heatmap not in HEATMAP_MODES:
+            raise ValueError(f"heatmap must be one of {HEATMAP_MODES}, got {heatmap!r}")
+        if top_k < 1:
+            raise ValueError("top_k must be >= 1")
+        if not isinstance(env.observation_space, spaces.Dict):
+            raise TypeError("Im2ContactObservation needs a Dict observation space")
+        self.source, self.heatmap_mode, self.top_k = source, heatmap, int(top_k)
+        self.heatmap_size = tuple(int(s) for s in heatmap_size)
+        self.drop_keys = tuple(drop_keys)
+        self.match_threshold_px = float(match_threshold_px)
+        if source == "model" and predictor is None:
+            from perception.predictor import Im2Contact
+
+            predictor = Im2Contact.from_pretrained()
+        self.predictor = predictor
+
+        base = env.unwrapped
+        self.image_hw = (base.camera_cfg.height, base.camera_cfg.width)
+        entries = {k: v for k, v in env.observation_space.spaces.items() if k not in drop_keys}
+        entries["contact_heatmap"] = spaces.Box(0.0, 1.0, self.heatmap_size, np.float32)
+        entries["contact_points"] = spaces.Box(-1e3, 1e3, (self.top_k, 6), np.float32)
+        self.observation_space = spaces.Dict(entries)
+        self._info: dict = {}
+        self._prev_depth: np.ndarray | None = None
+        self._obj_ref: np.ndarray | None = None
+        self._obj_ref_uv: np.ndarray | None = None
+        self._totals = np.zeros(3, dtype=np.int64)  # tp, fp, fn over the episode
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        base = self.env.unwrapped
+        self._prev_depth = None
+        self._totals[:] = 0
+        if self.source == "model":
+            self._obj_ref = base.render_object_reference()
+            self._obj_ref_uv = np.asarray(info["ee_pixel"], dtype=np.float32)
+        self._info = info
+        out = self.observation(obs)
+        info.update(self._metrics_info())
+        return out, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._info = info
+        out = self.observation(obs)
+        info.update(self._metrics_info())
+        return out, reward, terminated, truncated, info
+
+    def observation(self, observation: dict) -> dict:
+        info = self._info
+        base = self.env.unwrapped
+        depth = base._last_depth
+        ee_uv = np.asarray(info["ee_pixel"], dtype=np.float64)
+        if self.source == "ground_truth":
+            prob = info["contact_heatmap"]
+            contacts = info["contacts"]
+            mask = contacts.in_image
+            uv = contacts.pixel[mask]
+            scores = np.ones(len(uv))
+            points = contacts.pos_world[mask]
+        else:
+            prob, uv, scores, points = self._predict(depth, ee_uv, info)
+        self._last_points_uv = uv
+        out = {k: v for k, v in observation.items() if k not in self.drop_keys}
+        out["contact_heatmap"] = self._heatmap(prob, ee_uv)
+        out["contact_points"] = self._points(uv, scores, points)
+        self._prev_depth = depth
+        self._update_metrics(info)
+        return out
+
+    # ------------------------------------------------------------------ pieces
+    def _predict(self, depth: np.ndarray, ee_uv: np.ndarray, info: dict):
+        prev = self._prev_depth if self._prev_depth is not None else depth
+        kwargs = {"prev_depth": prev, "obj_ref": self._obj_ref, "obj_ref_ee_uv": self._obj_ref_uv}
+        prob = self.predictor.predict(depth, ee_uv, **kwargs)
+        uv, scores = nms(prob, max_peaks=max(self.top_k, 15))
+        if len(uv):
+            iu = np.clip(np.rint(uv[:, 0]).astype(int), 0, depth.shape[1] - 1)
+            iv = np.clip(np.rint(uv[:, 1]).astype(int), 0, depth.shape[0] - 1)
+            points = backproject(uv, depth[iv, iu], info["K"], info["T_cam_world"])
+            points[depth[iv, iu] <= 0] = 0.0
+        else:
+            points = np.zeros((0, 3))
+        return prob, uv, scores, points
+
+    def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
+        if self.heatmap_mode == "crop":
+            top, left = crop_top_left(ee_uv, self.image_hw)
+            prob = prob[top : top + CROP_SIZE[0], left : left + CROP_SIZE[1]]
+        rows, cols = self.heatmap_size
+        # INTER_AREA keeps the mass of sharp peaks when shrinking.
+        resized = cv2.resize(prob.astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA)
+        return np.clip(resized, 0.0, 1.0).astype(np.float32)
+
+    def _points(self, uv: np.ndarray, scores: np.ndarray, points: np.ndarray) -> np.ndarray:
+        out = np.zeros((self.top_k, 6), dtype=np.float32)
+        if len(uv):
+            order = np.argsort(-scores, kind="stable")[: self.top_k]
+            h, w = self.image_hw
+            out[: len(order), 0] = uv[order, 0] / w
+            out[: len(order), 1] = uv[order, 1] / h
+            out[: len(order), 2] = scores[order]
+            out[: len(order), 3:] = points[order]
+        return out
+
+    def _update_metrics(self, info: dict) -> None:
+        contacts = info["contacts"]
+        gt = contacts.pixel[contacts.in_image]
+        pred = self._last_points_uv
+        result = match(gt, pred, self.match_threshold_px)
+        self._frame_counts = np.array([result.tp, result.fp, result.fn])
+        self._totals += self._frame_counts
+
+    def _metrics_info(self) -> dict:
+        tp, fp, fn = (int(x) for x in self._totals)
+        return {
+            "contact_metrics": {
+                "tp": tp,
+                "fp": fp,
+                "fn": fn,
+                "precision": tp / (tp + fp) if tp + fp else 1.0,
+                "recall": tp / (tp + fn) if tp + fn else 1.0,
+            }
+        }

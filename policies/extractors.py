@@ -1,0 +1,108 @@
+"""Stable-Baselines3 features extractors for contact-aware Dict observations.
+
+:class:`ContactFeaturesExtractor` routes every 2-D (or (C, H, W)) Box entry, such as
+``contact_heatmap`` from :class:`contact_gym.wrappers.Im2ContactObservation`, through a
+small CNN, and flattens all other Box entries (``proprio``, ``contact_points``, ``task``,
+...) into an MLP; the two feature vectors are concatenated.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+#: Keys never fed to the extractor (raw images are too big for a small CPU policy).
+DEFAULT_EXCLUDE = ("depth", "rgb", "held_mask")
+
+
+#: A 2-D entry is treated as an image when both sides are at least this long (so that a
+#: (K, 6) table of contact points goes to the MLP, a 45 x 55 heatmap to the CNN).
+MIN_MAP_SIDE = 8
+
+
+def _is_map(space: gym.spaces.Box) -> bool:
+    shape = space.shape
+    if len(shape) == 3 and shape[0] <= 4:
+        shape = shape[1:]
+    return len(shape) == 2 and min(shape) >= MIN_MAP_SIDE
+
+
+class ContactFeaturesExtractor(BaseFeaturesExtractor):
+    """Small CNN on heatmaps + MLP on vectors.
+
+    Parameters
+    ----------
+    observation_space:
+        Dict of Box spaces.
+    cnn_channels:
+        Channels of the CNN's three conv layers.
+    cnn_features:
+        Size of the CNN output per map key.
+    mlp_features:
+        Size of the vector branch output.
+    exclude:
+        Keys to ignore.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        cnn_channels: tuple[int, int, int] = (16, 32, 32),
+        cnn_features: int = 64,
+        mlp_features: int = 128,
+        exclude: tuple[str, ...] = DEFAULT_EXCLUDE,
+    ):
+        map_keys, vec_keys = [], []
+        for key, space in observation_space.spaces.items():
+            if key in exclude:
+                continue
+            if not isinstance(space, gym.spaces.Box):
+                raise TypeError(f"observation {key!r} is {type(space).__name__}, expected Box")
+            (map_keys if _is_map(space) else vec_keys).append(key)
+        if not map_keys and not vec_keys:
+            raise ValueError("no usable observation keys for ContactFeaturesExtractor")
+        features_dim = cnn_features * len(map_keys) + (mlp_features if vec_keys else 0)
+        super().__init__(observation_space, features_dim=features_dim)
+        self.map_keys, self.vec_keys = map_keys, vec_keys
+
+        self.cnns = nn.ModuleDict()
+        for key in map_keys:
+            shape = observation_space[key].shape
+            in_ch = 1 if len(shape) == 2 else shape[0]
+            c1, c2, c3 = cnn_channels
+            cnn = nn.Sequential(
+                nn.Conv2d(in_ch, c1, 5, stride=2, padding=2),
+                nn.ReLU(),
+                nn.Conv2d(c1, c2, 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Conv2d(c2, c3, 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.AdaptiveAvgPool2d((3, 3)),
+                nn.Flatten(),
+                nn.Linear(c3 * 9, cnn_features),
+                nn.ReLU(),
+            )
+            self.cnns[key] = cnn
+        if vec_keys:
+            vec_dim = int(sum(np.prod(observation_space[k].shape) for k in vec_keys))
+            self.mlp = nn.Sequential(
+                nn.Linear(vec_dim, mlp_features),
+                nn.ReLU(),
+                nn.Linear(mlp_features, mlp_features),
+                nn.ReLU(),
+            )
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        parts = []
+        for key in self.map_keys:
+            x = observations[key]
+            if x.dim() == 3:
+                x = x.unsqueeze(1)
+            parts.append(self.cnns[key](x.float()))
+        if self.vec_keys:
+            flat = [observations[k].float().flatten(start_dim=1) for k in self.vec_keys]
+            parts.append(self.mlp(torch.cat(flat, dim=1)))
+        return torch.cat(parts, dim=1)

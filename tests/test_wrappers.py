@@ -1,0 +1,110 @@
+"""Im2ContactObservation and the SB3 features extractor."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import contact_gym  # noqa: F401
+from contact_gym.envs import ContactPandaEnv, EnvConfig
+from contact_gym.wrappers import Im2ContactObservation, crop_top_left
+from policies.exploration import OUExplorationPolicy
+
+SMALL = {"width": 160, "height": 120}
+
+
+def _wrapped(**kw):
+    env = ContactPandaEnv(**SMALL, env_config=EnvConfig(action_mode="tick"))
+    return Im2ContactObservation(env, **kw)
+
+
+def test_ground_truth_wrapper_observation_and_metrics():
+    env = _wrapped(source="ground_truth", top_k=4, drop_keys=("depth",))
+    obs, info = env.reset(seed=0)
+    assert "depth" not in obs and env.observation_space.contains(obs)
+    assert obs["contact_heatmap"].shape == (45, 55)
+    assert obs["contact_points"].shape == (4, 6)
+    policy = OUExplorationPolicy(seed=0)
+    policy.reset(env.unwrapped.ee_pose()[0])
+    seen = False
+    for _ in range(80):
+        obs, _, _, _, info = env.step(policy.act(env))
+        assert env.observation_space.contains(obs)
+        contacts = info["contacts"]
+        if contacts.in_image.any():
+            seen = True
+            # Ground-truth points are the env's own contacts: perfect online metrics.
+            row = obs["contact_points"][0]
+            assert row[2] == 1.0
+            hits = np.isclose(contacts.pos_world, row[3:], atol=1e-5).all(axis=1)
+            assert hits.any()
+            top, left = crop_top_left(info["ee_pixel"], (120, 160))
+            uv = contacts.pixel[contacts.in_image]
+            in_crop = (uv[:, 1] >= top) & (uv[:, 1] < top + 90)
+            in_crop &= (uv[:, 0] >= left) & (uv[:, 0] < left + 110)
+            if in_crop.any():
+                assert obs["contact_heatmap"].max() > 0.1
+    assert seen, "no contact in 80 exploration frames"
+    metrics = info["contact_metrics"]
+    assert metrics["fn"] == 0 and metrics["fp"] == 0 and metrics["recall"] == 1.0
+    env.close()
+
+
+def test_wrapper_passes_env_checker():
+    env = _wrapped(source="ground_truth", heatmap="full", heatmap_size=(30, 40))
+    check_env(env, skip_render_check=True)
+    env.close()
+
+
+def test_wrapper_rejects_bad_arguments():
+    env = ContactPandaEnv(**SMALL)
+    with pytest.raises(ValueError, match="source"):
+        Im2ContactObservation(env, source="oracle")
+    with pytest.raises(ValueError, match="heatmap"):
+        Im2ContactObservation(env, heatmap="half")
+    env.close()
+
+
+def test_crop_window_clamped():
+    assert crop_top_left(np.array([0.0, 0.0]), (240, 320)) == (0, 0)
+    assert crop_top_left(np.array([319.0, 239.0]), (240, 320)) == (150, 210)
+    assert crop_top_left(np.array([160.0, 120.0]), (240, 320)) == (75, 105)
+
+
+def test_vector_env_and_sb3_ppo_with_extractor():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policies.extractors import ContactFeaturesExtractor
+
+    def make():
+        return _wrapped(source="ground_truth", drop_keys=("depth",))
+
+    venv = gym.vector.SyncVectorEnv([make, make])
+    obs, _ = venv.reset(seed=[1, 2])
+    assert obs["contact_heatmap"].shape == (2, 45, 55)
+    venv.close()
+
+    vec = DummyVecEnv([make])
+    model = PPO(
+        "MultiInputPolicy",
+        vec,
+        n_steps=16,
+        batch_size=16,
+        n_epochs=1,
+        policy_kwargs={"features_extractor_class": ContactFeaturesExtractor},
+        seed=0,
+        device="cpu",
+    )
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(total_timesteps=16)
+    after = list(model.policy.parameters())
+    assert any(
+        not np.allclose(a.detach().numpy(), b.numpy()) for a, b in zip(after, before, strict=True)
+    )
+    extractor = model.policy.features_extractor
+    assert set(extractor.map_keys) == {"contact_heatmap"}
+    assert {"proprio", "contact_points"} <= set(extractor.vec_keys)
+    vec.close()
