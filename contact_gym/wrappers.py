@@ -103,6 +103,7 @@ class Im2ContactObservation(gym.ObservationWrapper):
         entries["contact_points"] = spaces.Box(-1e3, 1e3, (self.top_k, 6), np.float32)
         self.observation_space = spaces.Dict(entries)
         self._info: dict = {}
+        self.last_probability: np.ndarray | None = None
         self._prev_depth: np.ndarray | None = None
         self._obj_ref: np.ndarray | None = None
         self._obj_ref_uv: np.ndarray | None = None
@@ -144,6 +145,7 @@ class Im2ContactObservation(gym.ObservationWrapper):
         else:
             prob, uv, scores, points = self._predict(depth, ee_uv, info)
         self._last_points_uv = uv
+        self.last_probability = prob  # full-frame map, for visualisation
         out = {k: v for k, v in observation.items() if k not in self.drop_keys}
         out["contact_heatmap"] = self._heatmap(prob, ee_uv)
         out["contact_points"] = self._points(uv, scores, points)

@@ -1,0 +1,177 @@
+"""Train a contact-aware PPO agent on a contact-gym task, evaluate it, save a video.
+
+    python examples/train_ppo.py                                   # BookInsertion-v0, GT contacts
+    python examples/train_ppo.py --contact none --timesteps 60000
+    python examples/train_ppo.py --task ToolPush-v0 --contact model
+
+``--contact`` chooses what the agent sees besides proprioception and the task observation:
+``none``; ``ground_truth`` (the simulator's contacts as a heatmap crop and top-K points);
+``model`` (the same, predicted by the shipped im2contact weights from depth). Writes the
+model, ``eval.json`` (success rate over held-out seeds), ``eval.mp4`` (an evaluation
+episode with the contact heatmap over the camera image) and TensorBoard logs to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+import contact_gym  # noqa: F401  (registers the envs)
+from contact_gym.wrappers import Im2ContactObservation
+from policies.extractors import ContactFeaturesExtractor
+
+#: Seeds at and above this are never used for training.
+EVAL_SEED_BASE = 1_000_000
+
+
+def make_env(task: str, contact: str, image_size: tuple[int, int] | None, render: bool = False):
+    kwargs = {"obs_keys": ("proprio", "ee_pixel") + (("rgb",) if render else ())}
+    if image_size is not None:
+        kwargs["height"], kwargs["width"] = image_size
+    env = gym.make(task, **kwargs)
+    if contact != "none":
+        env = Im2ContactObservation(env, source=contact, drop_keys=("rgb",) if render else ())
+    return env
+
+
+def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2) -> np.ndarray:
+    """Camera image with a full-frame heatmap blended on top (jet colours)."""
+    img = rgb.astype(np.float32)
+    if heatmap is not None:
+        colour = cv2.applyColorMap(
+            (np.clip(heatmap, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET
+        )[..., ::-1].astype(np.float32)
+        alpha = np.clip(heatmap, 0, 1)[..., None] * 0.7
+        img = img * (1 - alpha) + colour * alpha
+    img = img.clip(0, 255).astype(np.uint8)
+    return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def evaluate(model: PPO, args, episodes: int, video_path: Path | None) -> dict:
+    env = make_env(args.task, args.contact, args.image_size, render=video_path is not None)
+    successes, returns, frames = [], [], []
+    for i in range(episodes):
+        obs, info = env.reset(seed=EVAL_SEED_BASE + args.seed * 1000 + i)
+        done, total = False, 0.0
+        record = video_path is not None and i == 0
+        while not done:
+            if record:
+                base = env.unwrapped
+                shown = None
+                if args.contact == "ground_truth":
+                    shown = info["contact_heatmap"]
+                elif args.contact == "model" and hasattr(env, "last_probability"):
+                    shown = env.last_probability
+                frames.append(overlay(base.render_depth_rgb(True)[0], shown))
+            policy_obs = {k: v for k, v in obs.items() if k in model.observation_space.spaces}
+            action, _ = model.predict(policy_obs, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        successes.append(bool(info.get("is_success", False)))
+        returns.append(total)
+    env.close()
+    if video_path is not None and frames:
+        imageio.mimsave(video_path, frames, fps=10, macro_block_size=1)
+    return {
+        "episodes": episodes,
+        "success_rate": float(np.mean(successes)),
+        "mean_return": float(np.mean(returns)),
+        "seeds": [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(episodes)],
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="BookInsertion-v0")
+    parser.add_argument(
+        "--contact", choices=("none", "ground_truth", "model"), default="ground_truth"
+    )
+    parser.add_argument("--timesteps", type=int, default=60_000)
+    parser.add_argument("--n-envs", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("H", "W"),
+        help="camera image size; default 120 160 (240 320 for --contact model)",
+    )
+    parser.add_argument("--no-video", action="store_true")
+    args = parser.parse_args(argv)
+    if args.image_size is None:
+        args.image_size = (240, 320) if args.contact == "model" else (120, 160)
+    args.image_size = tuple(args.image_size)
+    out = args.out or Path("outputs") / f"ppo_{args.task}_{args.contact}_seed{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+
+    vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
+    venv = make_vec_env(
+        lambda: make_env(args.task, args.contact, args.image_size),
+        n_envs=args.n_envs,
+        seed=args.seed,
+        vec_env_cls=vec_cls,
+        vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
+    )
+    venv = VecMonitor(venv)
+    model = PPO(
+        "MultiInputPolicy",
+        venv,
+        n_steps=512,
+        batch_size=256,
+        n_epochs=5,
+        learning_rate=3e-4,
+        gamma=0.98,
+        ent_coef=0.0,
+        policy_kwargs={
+            "features_extractor_class": ContactFeaturesExtractor,
+            "net_arch": {"pi": [128, 128], "vf": [128, 128]},
+        },
+        tensorboard_log=str(out / "tb"),
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=args.timesteps, progress_bar=True)
+    train_s = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    venv.close()
+
+    t0 = time.perf_counter()
+    result = evaluate(model, args, args.eval_episodes, None if args.no_video else out / "eval.mp4")
+    result.update(
+        task=args.task,
+        contact=args.contact,
+        timesteps=args.timesteps,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        train_seconds=round(train_s, 1),
+        eval_seconds=round(time.perf_counter() - t0, 1),
+    )
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    print(
+        f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} over "
+        f"{args.eval_episodes} held-out seeds; trained {args.timesteps} steps in {train_s:.0f} s;"
+        f" wrote {out}"
+    )
+    return result
+
+
+if __name__ == "__main__":
+    main()
