@@ -15,6 +15,7 @@ import time
 
 import gymnasium as gym
 import mujoco
+import numpy as np
 
 from contact_gym.envs import EnvConfig
 from policies.exploration import OUExplorationPolicy
@@ -24,6 +25,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=6, help="alternating env/floor blocks")
     args = parser.parse_args()
 
     env = gym.make("ContactPanda-v0", env_config=EnvConfig(action_mode="tick"))
@@ -36,23 +38,36 @@ def main() -> None:
     for a in actions[:5]:
         env.step(a)
 
-    t0 = time.perf_counter()
-    n_contact_frames = 0
-    for a in actions:
-        _, _, _, truncated, info = env.step(a)
-        n_contact_frames += len(info["contacts"]) > 0
-        if truncated:
-            env.reset(seed=args.seed + 1)
-    env_time = (time.perf_counter() - t0) / args.steps
-
     m, d = base.model, base.data
     steps_per_frame = base.substeps * base.ticks_per_frame
     groups = base._groups
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        mujoco.mj_step(m, d, nstep=steps_per_frame)
-        base._renderer.render(d, base.info_ids.camera, groups, rgb=False, depth=True)
-    floor_time = (time.perf_counter() - t0) / args.steps
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(m, spec))
+
+    # Alternate env and floor blocks so that load from other processes hits both alike.
+    # The floor replays the very states the env went through (same contacts, same cost).
+    env_times, floor_times, n_contact_frames = [], [], 0
+    block = max(1, args.steps // args.rounds)
+    for r in range(args.rounds):
+        states = []
+        t0 = time.perf_counter()
+        for a in actions[r * block : (r + 1) * block]:
+            mujoco.mj_getState(m, d, state, spec)
+            states.append(state.copy())
+            _, _, _, truncated, info = env.step(a)
+            n_contact_frames += len(info["contacts"]) > 0
+        env_times.append((time.perf_counter() - t0) / block)
+        saved = states[-1].copy()
+        mujoco.mj_getState(m, d, saved, spec)
+        t0 = time.perf_counter()
+        for s in states:
+            mujoco.mj_setState(m, d, s, spec)
+            mujoco.mj_step(m, d, nstep=steps_per_frame)
+            base._renderer.render(d, base.info_ids.camera, groups, rgb=False, depth=True)
+        floor_times.append((time.perf_counter() - t0) / block)
+        mujoco.mj_setState(m, d, saved, spec)
+    env_time, floor_time = float(np.median(env_times)), float(np.median(floor_times))
+    args.steps = block * args.rounds
 
     print(f"env:   {1.0 / env_time:7.1f} steps/s  ({env_time * 1e3:.2f} ms/step)")
     print(

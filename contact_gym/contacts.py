@@ -234,5 +234,7 @@ def heatmap(binary_map: np.ndarray, sigma: float) -> np.ndarray:
     """
     if sigma <= 0:
         return binary_map.astype(np.float32)
+    if not binary_map.any():  # most frames: skip the blur
+        return np.zeros(binary_map.shape, np.float32)
     blurred = cv2.GaussianBlur(binary_map.astype(np.float32), (0, 0), sigma)
     return np.minimum(blurred / _blur_peak(float(sigma)), 1.0).astype(np.float32)

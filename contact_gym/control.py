@@ -79,6 +79,13 @@ def add_impedance_actuators(spec: mujoco.MjSpec, cfg: ImpedanceConfig) -> None:
         act.forcerange = [-limit, limit]
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    idx = np.asarray(idx)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
 class ImpedanceController:
     """Per-tick part of the controller (Coriolis and nullspace torques, target update)."""
 
@@ -95,7 +102,11 @@ class ImpedanceController:
         self.posture = robot.HOME_QPOS.copy() if posture is None else np.asarray(posture, float)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
-        self._impedance = np.array([model.actuator(n).id for n in IMPEDANCE_ACTUATORS])
+        self._jac = np.zeros((6, len(index.dof)))
+        # Contiguous index ranges as slices: cheaper than fancy indexing at 50 Hz.
+        self._dof = _as_slice(index.dof)
+        self._qpos = _as_slice(index.qpos)
+        self._torque_ctrl = _as_slice(index.torque_actuators)
 
     def set_target(self, data: mujoco.MjData, pos: np.ndarray, quat: np.ndarray | None = None):
         data.mocap_pos[self.target_mocap] = pos
@@ -107,17 +118,18 @@ class ImpedanceController:
 
     def tick(self, data: mujoco.MjData) -> None:
         """Update the joint torques that MuJoCo's actuators do not compute themselves."""
-        dof = self.index.dof
+        dof, qpos = self._dof, self._qpos
         coriolis = data.qfrc_bias[dof] - data.qfrc_gravcomp[dof]
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.index.ee_site)
-        jac = np.vstack([self._jacp[:, dof], self._jacr[:, dof]])
-        # Nullspace projector (I - J^T J^{+T}) with a damped pseudo-inverse.
-        jac_pinv = jac.T @ np.linalg.inv(jac @ jac.T + 1e-4 * np.eye(6))
-        projector = np.eye(len(dof)) - jac.T @ jac_pinv.T
-        posture_err = self.posture - data.qpos[self.index.qpos]
-        tau_null = projector @ (self.cfg.nullspace_stiffness * posture_err)
-        data.ctrl[self.index.torque_actuators] = coriolis + tau_null
-        data.ctrl[self._impedance] = 0.0
+        jac = self._jac
+        jac[:3] = self._jacp[:, dof]
+        jac[3:] = self._jacr[:, dof]
+        # Nullspace projector (I - J^T J^{+T}) with a damped pseudo-inverse J^+.
+        jjt = jac @ jac.T
+        jjt[np.diag_indices(6)] += 1e-4
+        posture_torque = self.cfg.nullspace_stiffness * (self.posture - data.qpos[qpos])
+        tau_null = posture_torque - jac.T @ np.linalg.solve(jjt, jac @ posture_torque)
+        data.ctrl[self._torque_ctrl] = coriolis + tau_null
 
 
 @dataclass

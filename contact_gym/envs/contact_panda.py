@@ -48,11 +48,13 @@ PROPRIO_SLICES = {
 PROPRIO_DIM = 21
 #: Finite bounds of the proprio Box (far outside what the arm reaches: rad, rad/s, m).
 PROPRIO_BOUND = 1e3
-_INSTABILITY_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_BADQPOS,
-    mujoco.mjtWarning.mjWARN_BADQVEL,
-    mujoco.mjtWarning.mjWARN_BADQACC,
-    mujoco.mjtWarning.mjWARN_BADCTRL,
+_INSTABILITY_WARNINGS = np.array(
+    [
+        int(mujoco.mjtWarning.mjWARN_BADQPOS),
+        int(mujoco.mjtWarning.mjWARN_BADQVEL),
+        int(mujoco.mjtWarning.mjWARN_BADQACC),
+        int(mujoco.mjtWarning.mjWARN_BADCTRL),
+    ]
 )
 
 
@@ -312,7 +314,7 @@ class ContactPandaEnv(gym.Env):
 
     # ------------------------------------------------------------------ stepping
     def _instability_count(self) -> int:
-        return sum(int(self.data.warning[w].number) for w in _INSTABILITY_WARNINGS)
+        return int(self.data.warning.number[_INSTABILITY_WARNINGS].sum())
 
     def _advance_tick(self) -> bool:
         """One control tick; False if the physics diverged (MuJoCo then resets mjData)."""
