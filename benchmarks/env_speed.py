@@ -63,7 +63,7 @@ def main() -> None:
         for s in states:
             mujoco.mj_setState(m, d, s, spec)
             mujoco.mj_step(m, d, nstep=steps_per_frame)
-            base._renderer.render(d, base.info_ids.camera, groups, rgb=False, depth=True)
+            base.renderer.render(d, base.info_ids.camera, groups, rgb=False, depth=True)
         floor_times.append((time.perf_counter() - t0) / block)
         mujoco.mj_setState(m, d, saved, spec)
     env_time, floor_time = float(np.median(env_times)), float(np.median(floor_times))

@@ -15,6 +15,8 @@ __version__ = "0.1.0"
 
 _ENVS = {
     "ContactPanda-v0": "contact_gym.envs.contact_panda:ContactPandaEnv",
+    "BookInsertion-v0": "contact_gym.envs.book_insertion:BookInsertionEnv",
+    "ToolPush-v0": "contact_gym.envs.tool_push:ToolPushEnv",
 }
 
 for _env_id, _entry in _ENVS.items():

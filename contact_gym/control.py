@@ -152,8 +152,8 @@ class IKConfig:
 
     max_iters: int = 200
     dt: float = 0.05
-    pos_tol: float = 1e-4
-    rot_tol: float = 1e-3
+    pos_tol: float = 5e-4
+    rot_tol: float = 2e-3
     posture_cost: float = 1e-2
     solver: str = "daqp"
 

@@ -46,8 +46,10 @@ TCP_Z = 0.226
 
 #: Real Panda joint torque limits, N m (Franka "control parameters" documentation).
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
-#: A comfortable elbow-up posture with the gripper pointing down, rad.
-HOME_QPOS = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398])
+#: Elbow-up posture with the gripper pointing down, TCP at (0.5, 0, 0.35) m, rad. It seeds
+#: the start-pose IK (from a posture with the gripper pointing forward, most of the random
+#: start poses ended in a poor local minimum) and is its posture regularizer.
+HOME_QPOS = np.array([0.111, -0.171, -0.105, -2.165, -0.019, 0.425, -0.769])
 #: Finger travel per finger, m (fully open).
 FINGER_MAX_OPENING = 0.04
 

@@ -111,7 +111,7 @@ def test_rendered_object_centroid_matches_projection():
     env = ContactPandaEnv(scene_config=scene_cfg)
     env.reset(seed=0)
     geom = env.model.body_geomadr[env.info_ids.object_bodies[0]]
-    seg = env._renderer.render_segmentation(env.data, env.info_ids.camera, env._groups)
+    seg = env.renderer.render_segmentation(env.data, env.info_ids.camera, env._groups)
     rows, cols = np.nonzero(seg == geom)
     assert rows.size > 20
     uv, z = camera.project(env.data.geom_xpos[geom], env.K, env.T_cam_world)

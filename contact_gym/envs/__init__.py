@@ -1,5 +1,14 @@
 """Gymnasium environments of contact-gym."""
 
+from contact_gym.envs.book_insertion import BookInsertionConfig, BookInsertionEnv
 from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
+from contact_gym.envs.tool_push import ToolPushConfig, ToolPushEnv
 
-__all__ = ["ContactPandaEnv", "EnvConfig"]
+__all__ = [
+    "BookInsertionConfig",
+    "BookInsertionEnv",
+    "ContactPandaEnv",
+    "EnvConfig",
+    "ToolPushConfig",
+    "ToolPushEnv",
+]

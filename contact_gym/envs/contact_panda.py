@@ -86,7 +86,10 @@ class EnvConfig:
         A contact is occluded when the rendered depth at its pixel is nearer than its own
         depth by more than this, m.
     settle_retries:
-        How many fresh scenes to try when settling diverges.
+        How many fresh scenes (and start poses) to try when the start-pose IK misses or
+        settling diverges.
+    start_tolerance:
+        Largest accepted start-pose IK error, m (and 10x this in rad).
     """
 
     frame_hz: float = 10.0
@@ -102,6 +105,7 @@ class EnvConfig:
     heatmap_sigma: float = 2.0
     visibility_tol: float = 0.01
     settle_retries: int = 5
+    start_tolerance: float = 0.005
 
     def __post_init__(self) -> None:
         if self.action_mode not in ("frame", "tick"):
@@ -244,11 +248,7 @@ class ContactPandaEnv(gym.Env):
         self.controller = control.ImpedanceController(
             self.model, self.index, self.info_ids.target_mocap, self.impedance_cfg
         )
-        if self._renderer is None:
-            self._renderer = cam.SceneRenderer(
-                self.model, self.camera_cfg.width, self.camera_cfg.height
-            )
-        else:
+        if self._renderer is not None:
             self._renderer.set_model(self.model)
 
     def _make_observation_space(self) -> spaces.Dict:
@@ -277,9 +277,12 @@ class ContactPandaEnv(gym.Env):
         half = self.sample.held.half_extent_along(finger_axis)
         return float(min(half, robot.FINGER_MAX_OPENING))
 
-    def _place_robot(self, start_pos: np.ndarray) -> None:
+    def _place_robot(self, start_pos: np.ndarray) -> bool:
+        """Put the arm at the IK solution for ``start_pos`` (gripper down), the fingers on
+        the held object, and the impedance target on the EE. False if the IK missed the
+        pose by more than ``EnvConfig.start_tolerance``."""
         m, d = self.model, self.data
-        q_arm, _, _ = self._ik.solve(start_pos, control.DOWN_QUAT)
+        q_arm, pos_err, rot_err = self._ik.solve(start_pos, control.DOWN_QUAT)
         d.qpos[self.index.qpos] = q_arm
         opening = self._finger_opening()
         d.qpos[self.index.finger_qpos] = opening
@@ -287,6 +290,7 @@ class ContactPandaEnv(gym.Env):
         self.controller.posture = q_arm.copy()
         mujoco.mj_forward(m, d)
         self.controller.set_target(d, d.site_xpos[self.index.ee_site].copy(), control.DOWN_QUAT)
+        return pos_err <= self.cfg.start_tolerance and rot_err <= 10 * self.cfg.start_tolerance
 
     def _settle(self) -> bool:
         """Let the objects fall and come to rest; False if the physics diverged."""
@@ -300,10 +304,12 @@ class ContactPandaEnv(gym.Env):
         """Hook for task environments; default: random clutter scene."""
         for _ in range(max(1, self.cfg.settle_retries)):
             self._build(scene.sample_scene(self.scene_cfg, rng))
-            self._place_robot(self._sample_start(rng))
-            if self._settle():
+            if self._place_robot(self._sample_start(rng)) and self._settle():
                 return
-        raise RuntimeError("could not settle a stable scene; check SceneConfig ranges")
+        raise RuntimeError(
+            "could not reach the start pose and settle a stable scene; check the SceneConfig "
+            "ranges and EnvConfig.start_* ranges"
+        )
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -385,8 +391,19 @@ class ContactPandaEnv(gym.Env):
         mujoco.mju_mat2Quat(quat, self.data.site_xmat[self.index.ee_site])
         return pos, quat
 
+    @property
+    def renderer(self) -> cam.SceneRenderer:
+        """The offscreen renderer, created on first use: an env that was only constructed
+        (e.g. by a vector env's parent to read its spaces) holds no GL context, so it can be
+        forked safely."""
+        if self._renderer is None:
+            self._renderer = cam.SceneRenderer(
+                self.model, self.camera_cfg.width, self.camera_cfg.height
+            )
+        return self._renderer
+
     def render_depth_rgb(self, rgb: bool) -> tuple[np.ndarray | None, np.ndarray]:
-        out_rgb, depth = self._renderer.render(
+        out_rgb, depth = self.renderer.render(
             self.data,
             self.info_ids.camera,
             self._groups,
@@ -398,7 +415,7 @@ class ContactPandaEnv(gym.Env):
 
     def render_held_mask(self) -> np.ndarray:
         """(H, W) uint8 mask of the held object's visible pixels (one extra render)."""
-        seg = self._renderer.render_segmentation(self.data, self.info_ids.camera, self._groups)
+        seg = self.renderer.render_segmentation(self.data, self.info_ids.camera, self._groups)
         return (seg == self.info_ids.held_geom).astype(np.uint8)
 
     def render_object_reference(self) -> np.ndarray:
@@ -409,7 +426,7 @@ class ContactPandaEnv(gym.Env):
             else robot.GROUP_ROBOT_VISUAL,
             robot.GROUP_HELD,
         )
-        _, depth = self._renderer.render(
+        _, depth = self.renderer.render(
             self.data,
             self.info_ids.camera,
             groups,

@@ -1,0 +1,426 @@
+"""``BookInsertion-v0``: insert a held book into a gap in a row of books, found by contact.
+
+Scene
+-----
+A shelf board lies on the table at ``x = shelf_x``; on it stands a row of books along the
+world y axis (thickness along y, depth along x), all fixed (geom group ``GROUP_FIXTURES``,
+partner kind ``"fixture"``). The row has one gap at ``gap_y`` whose width is the held book's
+thickness plus a clearance drawn from ``clearance_range`` (a few mm to 2 cm).
+
+The robot holds a book of size ``book_size`` (x depth, y thickness, z height, world axes
+with the gripper pointing down) from above: the book hangs below the EE with its top edge
+``grasp_offset`` above the EE site, and the fingers close on its thickness. It starts above
+the row, ``start_clearance`` above the books' tops, at a y offset from the gap.
+
+Observation
+-----------
+The base ContactPanda keys plus ``obs["task"]`` (4,) float32, fixed over an episode:
+``[gap_x, gap_y, gap_width, row_top_z]`` as a perception system would estimate them, with
+Gaussian noise (``gap_y`` with ``gap_y_noise_std``, 1.5 cm by default, so the gap must be
+found by contact).
+
+Success, reward, termination
+----------------------------
+``info["insertion_depth"]`` is how far the centre of the book's bottom face is below the
+row's top while it lies inside the gap's footprint (0 elsewhere). The episode succeeds (and
+terminates) when the depth reaches ``insert_depth`` with the book upright (tilt below
+``success_max_tilt``) and the total extrinsic contact force below ``success_max_force``.
+The dense reward is
+
+``- dist_weight * |bottom - goal| + depth_weight * min(depth / insert_depth, 1)
+- force_weight * max(0, F - force_threshold) + success_bonus * success``
+
+with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the top) and
+``F`` the summed normal force of the held book's contacts. Episodes truncate after
+``episode_seconds`` (10 s = 100 steps at 10 Hz by default).
+
+Action
+------
+``action_mode="frame"`` only: the EE target displacement over one frame, metres, world
+frame, within +-``max_frame_displacement`` per axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from contact_gym import control, robot, scene
+from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
+
+SHELF_BODY = "bookshelf"
+ROW_BOOK_PREFIX = "shelf_book_"
+#: Rotational stiffness used when no ImpedanceConfig is given, N m/rad. Stiffer than the
+#: base env's 3 N m/rad so the 20 cm book hanging below the EE tilts less while it slides
+#: on the row (the scripted policy also fills 3 mm gaps at 3 N m/rad, a little slower).
+DEFAULT_STIFFNESS_ROT = 30.0
+#: Gripper-down arm posture used to seed the start IK (from the home posture, whose gripper
+#: points forward, the IK often ends in a poor local minimum above the shelf), rad.
+def default_env_config() -> EnvConfig:
+    """Timing of BookInsertion-v0: 10 Hz, 10 s episodes, target box around the shelf."""
+    return EnvConfig(
+        episode_seconds=10.0,
+        action_mode="frame",
+        target_low=(0.25, -0.45, 0.05),
+        target_high=(0.85, 0.45, 0.8),
+    )
+
+
+@dataclass
+class BookInsertionConfig:
+    """Task parameters of BookInsertion-v0 (metres, kilograms, newtons, radians).
+
+    Attributes
+    ----------
+    shelf_x:
+        x of the row's centre line (world), m.
+    row_half_length:
+        The row extends at least this far on each side of the gap, m.
+    board_size:
+        Full extents of the shelf board (x, z); its y length follows the row, m.
+    row_book_depth:
+        x extent of the books in the row, m.
+    row_book_thickness_range:
+        y thickness of each row book, uniform, m.
+    row_height_range:
+        Height of the row books above the board, uniform per episode (all books alike), m.
+    gap_y_range:
+        y of the gap's centre, uniform, m.
+    clearance_range:
+        Gap width minus held book thickness, uniform, m.
+    book_size:
+        Held book full extents (x depth, y thickness, z height) with the gripper down, m.
+    book_mass, book_friction:
+        Held book mass (kg) and sliding friction.
+    row_friction:
+        Sliding friction of the row books and board.
+    grasp_offset:
+        Height of the held book's top edge above the EE site, m (0: top edge at the TCP).
+    start_clearance:
+        Range of the book bottom's height above the row top at the start, m.
+    start_y_offset:
+        Range of the start EE y relative to the true gap centre, m.
+    start_x_offset:
+        Range of the start EE x relative to ``shelf_x``, m.
+    gap_x_noise_std, gap_y_noise_std, gap_width_noise_std, top_noise_std:
+        Standard deviations of the per-episode errors of ``obs["task"]``, m.
+    insert_depth:
+        Depth of the book bottom below the row top that counts as inserted, m.
+    success_max_force:
+        Success requires the summed extrinsic normal force to be at most this, N.
+    success_max_tilt:
+        Success requires the book's tilt from vertical to be at most this, rad.
+    dist_weight, depth_weight, force_weight, success_bonus:
+        Reward weights (per m, per unit depth fraction, per N, once).
+    force_threshold:
+        Contact force above which the force penalty starts, N.
+    """
+
+    shelf_x: float = 0.55
+    row_half_length: float = 0.25
+    board_size: tuple[float, float] = (0.24, 0.02)
+    row_book_depth: float = 0.18
+    row_book_thickness_range: tuple[float, float] = (0.02, 0.05)
+    row_height_range: tuple[float, float] = (0.15, 0.2)
+    gap_y_range: tuple[float, float] = (-0.1, 0.1)
+    clearance_range: tuple[float, float] = (0.003, 0.02)
+    book_size: tuple[float, float, float] = (0.15, 0.03, 0.2)
+    book_mass: float = 0.4
+    book_friction: float = 0.4
+    row_friction: float = 0.4
+    grasp_offset: float = 0.0
+    start_clearance: tuple[float, float] = (0.05, 0.10)
+    start_y_offset: tuple[float, float] = (-0.08, 0.08)
+    start_x_offset: tuple[float, float] = (-0.01, 0.01)
+    gap_x_noise_std: float = 0.005
+    gap_y_noise_std: float = 0.015
+    gap_width_noise_std: float = 0.002
+    top_noise_std: float = 0.0
+    insert_depth: float = 0.08
+    success_max_force: float = 40.0
+    success_max_tilt: float = 0.3
+    dist_weight: float = 10.0
+    depth_weight: float = 2.0
+    force_weight: float = 0.02
+    force_threshold: float = 20.0
+    success_bonus: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "row_book_thickness_range",
+            "row_height_range",
+            "gap_y_range",
+            "clearance_range",
+            "start_clearance",
+            "start_y_offset",
+            "start_x_offset",
+        ):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"BookInsertionConfig.{name} must be (low, high), low <= high")
+        if self.clearance_range[0] <= 0:
+            raise ValueError("BookInsertionConfig.clearance_range must be positive")
+        if self.row_book_thickness_range[0] <= 0 or min(self.book_size) <= 0:
+            raise ValueError("BookInsertionConfig book sizes must be positive")
+        if not 0 < self.insert_depth < self.row_height_range[0]:
+            raise ValueError("insert_depth must be positive and below the row height")
+        if self.insert_depth >= self.book_size[2]:
+            raise ValueError("insert_depth must be smaller than the held book's height")
+
+
+@dataclass
+class BookTaskParams:
+    """The random part of one BookInsertion episode."""
+
+    gap_y: float
+    clearance: float
+    row_height: float
+    row_books: list[tuple[float, float]]  # (y centre, thickness) of each row book
+    start_pos: np.ndarray
+    estimate: np.ndarray  # obs["task"]: noisy [gap_x, gap_y, gap_width, top_z]
+    rgba: np.ndarray  # (n_books, 4)
+
+
+class BookInsertionEnv(ContactPandaEnv):
+    """Insert a held book into a gap of a row of books (see the module docstring).
+
+    Parameters
+    ----------
+    task_config:
+        :class:`BookInsertionConfig`.
+    env_config:
+        Defaults to :func:`default_env_config` (10 s episodes); must use ``action_mode="frame"``.
+    impedance_config:
+        Defaults to the base gains with ``stiffness_rot=DEFAULT_STIFFNESS_ROT``.
+    max_frame_displacement:
+        Action bound per axis and frame, m.
+    **kwargs:
+        Passed on to :class:`ContactPandaEnv` (``width``, ``height``, ``obs_keys``, ...).
+    """
+
+    def __init__(
+        self,
+        task_config: BookInsertionConfig | None = None,
+        env_config: EnvConfig | None = None,
+        impedance_config: control.ImpedanceConfig | None = None,
+        scene_config: scene.SceneConfig | None = None,
+        max_frame_displacement: float = 0.02,
+        **kwargs,
+    ):
+        self.task_cfg = task_config or BookInsertionConfig()
+        env_config = env_config or default_env_config()
+        if env_config.action_mode != "frame":
+            raise ValueError("BookInsertionEnv supports action_mode='frame' only")
+        impedance_config = impedance_config or control.ImpedanceConfig(
+            stiffness_rot=DEFAULT_STIFFNESS_ROT
+        )
+        scene_config = scene_config or scene.SceneConfig(n_objects=0, settle_time=0.3)
+        if max_frame_displacement <= 0:
+            raise ValueError("max_frame_displacement must be positive")
+        # Task parameters must exist before the base __init__ builds its first scene.
+        self.params = self._default_params()
+        super().__init__(
+            env_config=env_config,
+            impedance_config=impedance_config,
+            scene_config=scene_config,
+            **kwargs,
+        )
+        lim = min(max_frame_displacement, self.cfg.max_tick_displacement * self.ticks_per_frame)
+        self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
+        self._shelf_body = -1
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def row_top(self) -> float:
+        """World z of the row books' tops, m."""
+        return float(self.task_cfg.board_size[1] + self.params.row_height)
+
+    @property
+    def gap_width(self) -> float:
+        return float(self.task_cfg.book_size[1] + self.params.clearance)
+
+    def _row_layout(
+        self, gap_y: float, gap_width: float, rng: np.random.Generator | None
+    ) -> list[tuple[float, float]]:
+        cfg = self.task_cfg
+        lo, hi = cfg.row_book_thickness_range
+        books = []
+        for side in (-1.0, 1.0):
+            edge = gap_y + side * gap_width / 2.0
+            covered = 0.0
+            while covered < cfg.row_half_length:
+                t = float(rng.uniform(lo, hi)) if rng is not None else 0.5 * (lo + hi)
+                books.append((edge + side * (covered + t / 2.0), t))
+                covered += t
+        books.sort()
+        return books
+
+    def _default_params(self) -> BookTaskParams:
+        cfg = self.task_cfg
+        gap_y = 0.5 * sum(cfg.gap_y_range)
+        clearance = 0.5 * sum(cfg.clearance_range)
+        row_height = 0.5 * sum(cfg.row_height_range)
+        width = cfg.book_size[1] + clearance
+        books = self._row_layout(gap_y, width, None)
+        top = cfg.board_size[1] + row_height
+        start = np.array(
+            [cfg.shelf_x, gap_y, top + 0.5 * sum(cfg.start_clearance) + self._book_hang()]
+        )
+        est = np.array([cfg.shelf_x, gap_y, width, top])
+        rgba = np.tile([0.6, 0.4, 0.3, 1.0], (len(books), 1))
+        return BookTaskParams(gap_y, clearance, row_height, books, start, est, rgba)
+
+    def _book_hang(self) -> float:
+        """Distance from the EE site down to the held book's bottom face, m."""
+        return float(self.task_cfg.book_size[2] - self.task_cfg.grasp_offset)
+
+    def _sample_params(self, rng: np.random.Generator) -> BookTaskParams:
+        cfg = self.task_cfg
+        gap_y = float(rng.uniform(*cfg.gap_y_range))
+        clearance = float(rng.uniform(*cfg.clearance_range))
+        row_height = float(rng.uniform(*cfg.row_height_range))
+        width = cfg.book_size[1] + clearance
+        books = self._row_layout(gap_y, width, rng)
+        top = cfg.board_size[1] + row_height
+        start = np.array(
+            [
+                cfg.shelf_x + rng.uniform(*cfg.start_x_offset),
+                gap_y + rng.uniform(*cfg.start_y_offset),
+                top + rng.uniform(*cfg.start_clearance) + self._book_hang(),
+            ]
+        )
+        noise = rng.normal(size=4) * np.array(
+            [cfg.gap_x_noise_std, cfg.gap_y_noise_std, cfg.gap_width_noise_std, cfg.top_noise_std]
+        )
+        est = np.array([cfg.shelf_x, gap_y, width, top]) + noise
+        rgba = np.concatenate(
+            [rng.uniform(0.15, 0.9, size=(len(books), 3)), np.ones((len(books), 1))], axis=1
+        )
+        return BookTaskParams(gap_y, clearance, row_height, books, start, est, rgba)
+
+    def _held_book(self) -> scene.ObjectSample:
+        cfg = self.task_cfg
+        size = np.asarray(cfg.book_size, dtype=float)
+        # EE frame: x = world x, y = -world y, z = down. The book's centre hangs below the EE.
+        pos = np.array([0.0, 0.0, size[2] / 2.0 - cfg.grasp_offset])
+        return scene.ObjectSample(
+            "box",
+            size,
+            cfg.book_mass,
+            cfg.book_friction,
+            pos,
+            np.array([1.0, 0.0, 0.0, 0.0]),
+            np.array([0.8, 0.15, 0.1, 1.0]),
+        )
+
+    # ------------------------------------------------------------------ hooks
+    def _add_episode_fixtures(self, spec: mujoco.MjSpec) -> None:
+        cfg, p = self.task_cfg, self.params
+        body = spec.worldbody.add_body(name=SHELF_BODY)
+        ys = [y for y, _ in p.row_books]
+        ts = [t for _, t in p.row_books]
+        y_lo, y_hi = ys[0] - ts[0] / 2.0, ys[-1] + ts[-1] / 2.0
+        common = {
+            "type": mujoco.mjtGeom.mjGEOM_BOX,
+            "contype": robot.WORLD_CONTYPE,
+            "conaffinity": robot.WORLD_CONAFFINITY,
+            "group": robot.GROUP_FIXTURES,
+            "friction": [cfg.row_friction, 0.005, 0.0001],
+        }
+        bx, bz = cfg.board_size
+        body.add_geom(
+            name="shelf_board",
+            size=[bx / 2.0, (y_hi - y_lo) / 2.0 + 0.02, bz / 2.0],
+            pos=[cfg.shelf_x, (y_lo + y_hi) / 2.0, bz / 2.0],
+            rgba=[0.45, 0.3, 0.2, 1.0],
+            **common,
+        )
+        h = p.row_height
+        for i, (y, t) in enumerate(p.row_books):
+            body.add_geom(
+                name=f"{ROW_BOOK_PREFIX}{i}",
+                size=[cfg.row_book_depth / 2.0, t / 2.0, h / 2.0],
+                pos=[cfg.shelf_x, y, bz + h / 2.0],
+                rgba=p.rgba[i],
+                **common,
+            )
+
+    def _fixture_bodies(self) -> set[int]:
+        self._shelf_body = int(self.model.body(SHELF_BODY).id)
+        return {self._shelf_body}
+
+    def _task_observation_space(self) -> dict[str, spaces.Space]:
+        return {"task": spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)}
+
+    def _task_observation(self) -> dict[str, np.ndarray]:
+        return {"task": self.params.estimate.astype(np.float32)}
+
+    def _episode_reset(self, rng: np.random.Generator) -> None:
+        for _ in range(max(1, self.cfg.settle_retries)):
+            self.params = self._sample_params(rng)
+            self._build(scene.SceneSample(objects=[], held=self._held_book()))
+            if self._place_robot(self.params.start_pos) and self._settle():
+                return
+        raise RuntimeError("could not settle the BookInsertion scene")
+
+    # ------------------------------------------------------------------ task state
+    def book_bottom(self) -> tuple[np.ndarray, float]:
+        """World position of the centre of the held book's bottom face, and its tilt (rad)."""
+        g = self.info_ids.held_geom
+        axis = self.data.geom_xmat[g].reshape(3, 3)[:, 2]  # book z: down when upright
+        bottom = self.data.geom_xpos[g] + axis * self.task_cfg.book_size[2] / 2.0
+        tilt = float(np.arccos(np.clip(-axis[2], -1.0, 1.0)))
+        return bottom, tilt
+
+    def goal_point(self) -> np.ndarray:
+        """Target of the book bottom: gap centre, ``insert_depth`` below the row top."""
+        return np.array(
+            [self.task_cfg.shelf_x, self.params.gap_y, self.row_top - self.task_cfg.insert_depth]
+        )
+
+    def insertion_depth(self, bottom: np.ndarray) -> float:
+        cfg = self.task_cfg
+        inside = (
+            abs(bottom[1] - self.params.gap_y) <= self.gap_width / 2.0
+            and abs(bottom[0] - cfg.shelf_x) <= cfg.row_book_depth / 2.0
+        )
+        return float(max(0.0, self.row_top - bottom[2])) if inside else 0.0
+
+    def _task_reward(self, info: dict) -> tuple[float, bool]:
+        cfg = self.task_cfg
+        bottom, tilt = self.book_bottom()
+        depth = self.insertion_depth(bottom)
+        contacts = info["contacts"]
+        force = float(np.sum(contacts.force_normal)) if len(contacts) else 0.0
+        success = bool(
+            depth >= cfg.insert_depth
+            and force <= cfg.success_max_force
+            and tilt <= cfg.success_max_tilt
+        )
+        dist = float(np.linalg.norm(bottom - self.goal_point()))
+        reward = (
+            -cfg.dist_weight * dist
+            + cfg.depth_weight * min(depth / cfg.insert_depth, 1.0)
+            - cfg.force_weight * max(0.0, force - cfg.force_threshold)
+            + cfg.success_bonus * float(success)
+        )
+        info.update(
+            is_success=success,
+            insertion_depth=depth,
+            gap_y=float(self.params.gap_y),
+            gap_width=self.gap_width,
+            clearance=float(self.params.clearance),
+            row_top=self.row_top,
+            book_bottom=bottom,
+            book_tilt=tilt,
+            contact_force=force,
+        )
+        return float(reward), success
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        self._task_reward(info)  # the task keys of info on reset too
+        return obs, info

@@ -1,0 +1,418 @@
+"""Scripted, contact-guided baselines for the task environments.
+
+The policies see only what a real robot could: ``obs["proprio"]`` (joint state, EE pose),
+``obs["task"]`` (noisy task estimates), the geometry of the object they hold, and a
+*contact signal*: an (N, 3) array of world-frame contact points of the held object this
+frame. Where the contact points come from is a plug-in (a callable ``contact_fn(obs, info)``):
+
+* :func:`ground_truth_contacts` reads the simulator's ``info["contacts"]``;
+* any perception model can be adapted the same way, e.g. a predicted contact heatmap
+  back-projected with the depth image (:func:`contacts_from_heatmap`).
+
+Run ``python -m policies.scripted --task book --seeds 20`` to measure success rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from contact_gym.envs.contact_panda import PROPRIO_SLICES
+
+ContactFn = Callable[[dict, dict], np.ndarray]
+
+
+# ---------------------------------------------------------------------- contact signals
+def ground_truth_contacts(obs: dict, info: dict, min_force: float = 0.2) -> np.ndarray:
+    """(N, 3) world positions of the held object's simulated contacts above ``min_force``."""
+    contacts = info.get("contacts")
+    if contacts is None or len(contacts) == 0:
+        return np.zeros((0, 3))
+    return np.asarray(contacts.pos_world)[np.asarray(contacts.force_normal) >= min_force]
+
+
+def contacts_from_heatmap(
+    heatmap: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    T_cam_world: np.ndarray,
+    threshold: float = 0.5,
+) -> np.ndarray:
+    """Back-project the pixels of a contact heatmap above ``threshold`` to world points.
+
+    ``depth`` is the depth image (metres along the camera z axis, 0 = no return); pixels
+    without a depth return are dropped. A predicted heatmap from a perception model thus
+    becomes the same contact signal as :func:`ground_truth_contacts`.
+    """
+    v, u = np.nonzero((heatmap >= threshold) & (depth > 0))
+    if u.size == 0:
+        return np.zeros((0, 3))
+    z = depth[v, u].astype(float)
+    x = (u - K[0, 2]) / K[0, 0] * z
+    y = (v - K[1, 2]) / K[1, 1] * z
+    pts_cam = np.stack([x, y, z, np.ones_like(z)], axis=1)
+    return (np.linalg.inv(T_cam_world) @ pts_cam.T).T[:, :3]
+
+
+# ---------------------------------------------------------------------- book insertion
+@dataclass
+class BookPolicyConfig:
+    """Gains and thresholds of :class:`BookInsertionPolicy` (metres per frame, metres).
+
+    Attributes
+    ----------
+    hover:
+        Height of the book bottom above the row top while aligning, m.
+    approach_speed, descend_speed, insert_speed:
+        Target speeds of aligning (xy), descending to the row and inserting, m/frame.
+    search_speed:
+        Sliding speed of the y search along the row's top, m/frame. With a dropping time
+        of ~0.05 s under ``press`` the book is caught by a gap of 3 mm clearance up to
+        ~6 mm/frame.
+    press:
+        How far below the felt surface the target is held while searching, m (x400 N/m:
+        a light ~4 N press that lets the book drop when it is over the gap).
+    search_step:
+        Growth of the search sweep's half-width per reversal, m.
+    align_tol:
+        xy distance of the EE to the aim point that ends aligning, m.
+    drop_margin:
+        The book counts as in the gap when its bottom is this far below the row top, m.
+    contact_band:
+        Contacts within this height of the row top count as on top of the row, m.
+    stall_lag:
+        Without a contact signal, the book counts as resting on the row when the EE stays
+        this far above its descending target, m (the proprioceptive fallback).
+    """
+
+    hover: float = 0.02
+    approach_speed: float = 0.02
+    descend_speed: float = 0.008
+    insert_speed: float = 0.01
+    search_speed: float = 0.004
+    press: float = 0.01
+    search_step: float = 0.02
+    align_tol: float = 0.003
+    drop_margin: float = 0.008
+    contact_band: float = 0.015
+    stall_lag: float = 0.012
+
+
+class BookInsertionPolicy:
+    """Contact-guided book insertion.
+
+    1. *align*: bring the book above the estimated gap (``obs["task"]``), ``hover`` above
+       the row;
+    2. *descend* slowly until the book touches the row's top (contact points at the row's
+       top height; or, without contacts, the EE stalling above its target);
+    3. *search*: keep a light press on the row and slide along y in a sweep of growing
+       half-width about the estimate; the book drops when it passes over the gap;
+    4. *insert*: once the bottom is below the row top, comply laterally (the target follows
+       the EE, so the gap's sides centre the book) and push down to the insertion depth.
+
+    Parameters
+    ----------
+    book_size:
+        Full extents of the held book (x depth, y thickness, z height), m.
+    insert_depth:
+        Target depth of the book bottom below the row top, m.
+    grasp_offset:
+        Height of the book's top edge above the EE site, m.
+    contact_fn:
+        ``contact_fn(obs, info) -> (N, 3)`` world contact points; default ground truth.
+    max_step:
+        Per-axis action bound of the env, m/frame.
+    """
+
+    def __init__(
+        self,
+        book_size: tuple[float, float, float] = (0.15, 0.03, 0.2),
+        insert_depth: float = 0.08,
+        grasp_offset: float = 0.0,
+        contact_fn: ContactFn = ground_truth_contacts,
+        max_step: float = 0.02,
+        config: BookPolicyConfig | None = None,
+    ):
+        self.book_size = np.asarray(book_size, float)
+        self.insert_depth = insert_depth
+        self.hang = float(self.book_size[2] - grasp_offset)
+        self.contact_fn = contact_fn
+        self.max_step = max_step
+        self.cfg = config or BookPolicyConfig()
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env, **kwargs) -> BookInsertionPolicy:
+        """A policy using the task geometry of a BookInsertionEnv (what the robot knows)."""
+        base = env.unwrapped
+        tc = base.task_cfg
+        bound = float(base.action_space.high[0])
+        return cls(tc.book_size, tc.insert_depth, tc.grasp_offset, max_step=bound, **kwargs)
+
+    def reset(self) -> None:
+        self.phase = "align"
+        self.target: np.ndarray | None = None  # the commanded EE target, integrated
+        self.surface_z = 0.0
+        self.sweep_center = 0.0
+        self.sweep_dir = 1.0
+        self.sweep_half = self.cfg.search_step
+
+    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
+        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
+        delta = np.clip(delta, -self.max_step, self.max_step)
+        self.target = self.target + delta
+        return delta.astype(np.float32)
+
+    def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
+        """Action for this frame from the observation and the (N, 3) contact points."""
+        cfg = self.cfg
+        ee = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_pos"]], float)
+        gap_x, gap_y, _gap_w, top = (float(v) for v in obs["task"])
+        if self.target is None:
+            self.target = ee.copy()
+        bottom_z = ee[2] - self.hang
+        contacts = np.asarray(contacts, float).reshape(-1, 3)
+        touching = bool(np.any(np.abs(contacts[:, 2] - top) < cfg.contact_band))
+
+        if self.phase != "insert" and bottom_z < top - cfg.drop_margin:
+            self.phase = "insert"
+        if self.phase == "align":
+            goal = np.array([gap_x, gap_y, top + cfg.hover + self.hang])
+            speed = np.array([cfg.approach_speed, cfg.approach_speed, cfg.descend_speed])
+            if np.linalg.norm(ee[:2] - goal[:2]) < cfg.align_tol and abs(ee[2] - goal[2]) < 0.005:
+                self.phase = "descend"
+            return self._move_to(goal, speed)
+        if self.phase == "descend":
+            stalled = ee[2] - self.target[2] > cfg.stall_lag
+            if not (touching or stalled):
+                goal = np.array([gap_x, gap_y, top - self.insert_depth + self.hang])
+                return self._move_to(goal, np.array([0.002, 0.002, cfg.descend_speed]))
+            self.phase = "search"
+            self.surface_z = ee[2]
+            self.sweep_center = gap_y
+            self.sweep_half = cfg.search_step
+        if self.phase == "search":
+            edge = self.sweep_center + self.sweep_dir * self.sweep_half
+            if (edge - self.target[1]) * self.sweep_dir <= 0:
+                self.sweep_dir = -self.sweep_dir
+                self.sweep_half += cfg.search_step
+            goal = np.array(
+                [
+                    gap_x,
+                    self.target[1] + self.sweep_dir * cfg.search_speed,
+                    min(self.surface_z, ee[2]) - cfg.press,
+                ]
+            )
+            return self._move_to(goal, np.array([0.002, cfg.search_speed, cfg.descend_speed]))
+        # insert: comply laterally (the target follows the EE), push down to the depth.
+        comply = ee[:2] + 0.5 * (self.target[:2] - ee[:2])
+        goal = np.array([*comply, top - self.insert_depth - 0.01 + self.hang])
+        return self._move_to(goal, np.array([0.005, 0.005, cfg.insert_speed]))
+
+    def __call__(self, obs: dict, info: dict) -> np.ndarray:
+        return self.act(obs, self.contact_fn(obs, info))
+
+
+# ---------------------------------------------------------------------- tool pushing
+@dataclass
+class PushPolicyConfig:
+    """Gains of :class:`ToolPushPolicy` (metres, metres per frame).
+
+    Attributes
+    ----------
+    push_height:
+        Tool tip height above the table while pushing, m.
+    safe_clearance:
+        Tip height above the tallest possible object while moving around it, m.
+    standoff:
+        Extra distance of the pre-push point beyond the object's largest half width, m.
+    move_speed, push_speed:
+        Speeds of repositioning and of pushing, m/frame.
+    lateral_gain:
+        Fraction of the lateral error of the tip (off the object-goal line) corrected per
+        frame while pushing.
+    max_push_angle:
+        Angle between tip->object and object->goal beyond which the tool repositions, rad.
+    smoothing:
+        Weight of the newest object estimate in its exponential moving average.
+    stop_distance:
+        Object-goal distance at which the push stops, m.
+    """
+
+    push_height: float = 0.015
+    safe_clearance: float = 0.03
+    standoff: float = 0.02
+    move_speed: float = 0.02
+    push_speed: float = 0.008
+    lateral_gain: float = 0.5
+    max_push_angle: float = 0.6
+    smoothing: float = 0.5
+    stop_distance: float = 0.01
+
+
+class ToolPushPolicy:
+    """Push with a stick: go around (above) the object to the pre-push point behind it on the
+    goal line, lower the tip, push along the line while correcting the tip's lateral offset,
+    and reposition when the object slides off the tip.
+
+    Uses ``obs["task"]`` (goal, noisy object estimate), ``obs["proprio"]`` and the known
+    tool and object-size bounds; contacts are not needed (``contact_fn`` is accepted for a
+    uniform interface and only reported in :attr:`last_contacts`).
+    """
+
+    def __init__(
+        self,
+        tool_length: float = 0.14,
+        tool_half_width: float = 0.01,
+        object_half_width: float = 0.04,
+        object_max_height: float = 0.07,
+        contact_fn: ContactFn = ground_truth_contacts,
+        max_step: float = 0.02,
+        config: PushPolicyConfig | None = None,
+    ):
+        self.tool_length = tool_length
+        self.tool_half_width = tool_half_width
+        self.object_half_width = object_half_width
+        self.object_max_height = object_max_height
+        self.contact_fn = contact_fn
+        self.max_step = max_step
+        self.cfg = config or PushPolicyConfig()
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env, **kwargs) -> ToolPushPolicy:
+        base = env.unwrapped
+        tc = base.task_cfg
+        return cls(
+            tool_length=base.tool_length,
+            tool_half_width=0.5 * max(tc.tool_size[:2]),
+            object_half_width=0.5 * tc.object_width_range[1],
+            object_max_height=tc.object_height_range[1],
+            max_step=float(base.action_space.high[0]),
+            **kwargs,
+        )
+
+    def reset(self) -> None:
+        self.phase = "approach"
+        self.target: np.ndarray | None = None
+        self.obj: np.ndarray | None = None
+        self.last_contacts = np.zeros((0, 3))
+
+    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
+        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
+        delta = np.clip(delta, -self.max_step, self.max_step)
+        self.target = self.target + delta
+        return delta.astype(np.float32)
+
+    def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        self.last_contacts = contacts
+        ee = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_pos"]], float)
+        task = np.asarray(obs["task"], float)
+        goal, est = task[:2], task[2:4]
+        self.obj = est if self.obj is None else self.obj + cfg.smoothing * (est - self.obj)
+        if self.target is None:
+            self.target = ee.copy()
+        tip = ee - np.array([0.0, 0.0, self.tool_length])
+        to_goal = goal - self.obj
+        dist = float(np.linalg.norm(to_goal))
+        if dist < cfg.stop_distance:
+            return self._move_to(self.target, 0.0)  # hold
+        d = to_goal / dist
+        reach = self.object_half_width + self.tool_half_width + cfg.standoff
+        pre = self.obj - d * reach
+        safe_z = self.object_max_height + cfg.safe_clearance + self.tool_length
+        push_z = cfg.push_height + self.tool_length
+        rel = self.obj - tip[:2]
+        angle = np.arccos(np.clip(rel @ d / max(np.linalg.norm(rel), 1e-9), -1.0, 1.0))
+
+        if self.phase == "push" and (
+            angle > cfg.max_push_angle or np.linalg.norm(rel) > reach + 0.03
+        ):
+            self.phase = "approach"
+        if self.phase == "approach":
+            near = np.linalg.norm(tip[:2] - pre) < 0.01
+            if near and tip[2] < cfg.push_height + 0.01:
+                self.phase = "push"
+            elif near:  # above the pre-push point: go down
+                return self._move_to(np.array([*pre, push_z]), cfg.move_speed)
+            elif tip[2] < self.object_max_height + cfg.safe_clearance - 0.01 and (
+                np.linalg.norm(rel) < reach + 0.04
+            ):
+                # Low and close to the object but not behind it: lift first.
+                return self._move_to(np.array([*self.target[:2], safe_z]), cfg.move_speed)
+            else:
+                z = safe_z if np.linalg.norm(rel) < reach + 0.04 else max(push_z, self.target[2])
+                return self._move_to(np.array([*pre, z]), cfg.move_speed)
+        # push: along the object-goal line, correcting the tip's offset from that line.
+        want = self.obj - d * min(np.linalg.norm(rel), reach)
+        err = want - tip[:2]
+        lateral = err - (err @ d) * d
+        speed = min(cfg.push_speed, dist)
+        step_xy = speed * d + cfg.lateral_gain * lateral
+        goal_pos = np.array([*(self.target[:2] + step_xy), push_z])
+        return self._move_to(goal_pos, cfg.move_speed)
+
+    def __call__(self, obs: dict, info: dict) -> np.ndarray:
+        return self.act(obs, self.contact_fn(obs, info))
+
+
+# ---------------------------------------------------------------------- evaluation
+def run_episode(env, policy, seed: int, max_steps: int | None = None) -> dict:
+    """One episode of ``policy(obs, info)``; returns success, steps, return, final info."""
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    total, steps = 0.0, 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        total += reward
+        steps += 1
+        if max_steps is not None and steps >= max_steps:
+            break
+    return {
+        "success": bool(info.get("is_success", False)),
+        "steps": steps,
+        "return": total,
+        "info": info,
+    }
+
+
+def evaluate(env, policy, seeds) -> list[dict]:
+    return [run_episode(env, policy, int(s)) for s in seeds]
+
+
+def _main() -> None:
+    parser = argparse.ArgumentParser(description="Success rates of the scripted baselines.")
+    parser.add_argument("--task", choices=("book", "push"), default="book")
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--first-seed", type=int, default=0)
+    args = parser.parse_args()
+    if args.task == "book":
+        from contact_gym.envs.book_insertion import BookInsertionEnv
+
+        env = BookInsertionEnv(width=160, height=120)
+        policy = BookInsertionPolicy.for_env(env)
+    else:
+        from contact_gym.envs.tool_push import ToolPushEnv
+
+        env = ToolPushEnv(width=160, height=120)
+        policy = ToolPushPolicy.for_env(env)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    t0 = time.time()
+    results = evaluate(env, policy, seeds)
+    for seed, r in zip(seeds, results, strict=True):
+        extra = ""
+        if args.task == "book":
+            extra = f"clearance {r['info']['clearance'] * 1000:.1f} mm"
+        print(f"seed {seed:3d} success {r['success']!s:5} steps {r['steps']:3d} {extra}")
+    n = sum(r["success"] for r in results)
+    print(f"{args.task}: {n}/{len(results)} successes ({time.time() - t0:.1f} s)")
+
+
+if __name__ == "__main__":
+    _main()

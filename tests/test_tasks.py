@@ -1,0 +1,275 @@
+"""Task environments (BookInsertion, ToolPush) and their scripted baselines."""
+
+from __future__ import annotations
+
+import warnings
+
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from contact_gym import camera
+from contact_gym.envs.book_insertion import (
+    ROW_BOOK_PREFIX,
+    BookInsertionConfig,
+    BookInsertionEnv,
+)
+from contact_gym.envs.contact_panda import PROPRIO_SLICES, EnvConfig
+from contact_gym.envs.tool_push import ToolPushConfig, ToolPushEnv
+from policies.scripted import (
+    BookInsertionPolicy,
+    ToolPushPolicy,
+    contacts_from_heatmap,
+    run_episode,
+)
+
+SMALL = {"width": 160, "height": 120}
+
+
+@pytest.fixture(scope="module")
+def book_env():
+    env = BookInsertionEnv(**SMALL)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def push_env():
+    env = ToolPushEnv(**SMALL)
+    yield env
+    env.close()
+
+
+def _ee(obs) -> np.ndarray:
+    return np.asarray(obs["proprio"][PROPRIO_SLICES["ee_pos"]], float)
+
+
+def _drive(env, goal_ee: np.ndarray, max_steps: int = 60, tol: float = 0.002):
+    """Move the EE target straight to ``goal_ee`` (bounded steps) until the EE is there."""
+    bound = float(env.action_space.high[0])
+    for _ in range(max_steps):
+        delta = np.clip(goal_ee - env.controller.target_pos(env.data), -bound, bound)
+        obs, reward, terminated, truncated, info = env.step(delta.astype(np.float32))
+        if (
+            terminated
+            or truncated
+            or (np.linalg.norm(_ee(obs) - goal_ee) < tol and np.abs(delta).max() < 1e-4)
+        ):
+            break
+    return obs, reward, terminated, truncated, info
+
+
+# ---------------------------------------------------------------------- BookInsertion
+def test_book_env_checker(book_env):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(book_env, skip_render_check=True)
+
+
+def test_book_spaces_and_info(book_env):
+    obs, info = book_env.reset(seed=0)
+    assert book_env.observation_space.contains(obs)
+    assert obs["task"].shape == (4,) and obs["task"].dtype == np.float32
+    np.testing.assert_allclose(book_env.action_space.high, 0.02)
+    for key in ("is_success", "insertion_depth", "gap_y", "gap_width", "clearance"):
+        assert key in info
+    assert info["is_success"] is False and info["insertion_depth"] == 0.0
+    # The start IK is seeded with a gripper-down posture: the EE starts where sampled.
+    assert np.linalg.norm(_ee(obs) - book_env.params.start_pos) < 0.005
+    assert info["book_bottom"][2] > info["row_top"] + book_env.task_cfg.start_clearance[0] - 0.005
+    assert book_env.episode_frames == 100
+    with pytest.raises(ValueError):
+        BookInsertionEnv(**SMALL, env_config=EnvConfig(action_mode="tick"))
+    with pytest.raises(ValueError):
+        BookInsertionConfig(clearance_range=(0.02, 0.003))
+    with pytest.raises(ValueError):
+        BookInsertionConfig(insert_depth=0.5)
+
+
+def test_book_reset_determinism(book_env):
+    obs_a, info_a = book_env.reset(seed=7)
+    step_a = book_env.step(np.array([0.0, 0.01, -0.01], np.float32))
+    obs_b, info_b = book_env.reset(seed=7)
+    step_b = book_env.step(np.array([0.0, 0.01, -0.01], np.float32))
+    np.testing.assert_array_equal(obs_a["task"], obs_b["task"])
+    np.testing.assert_array_equal(obs_a["proprio"], obs_b["proprio"])
+    np.testing.assert_array_equal(step_a[0]["proprio"], step_b[0]["proprio"])
+    assert step_a[1] == step_b[1]
+    assert info_a["gap_y"] == info_b["gap_y"] and info_a["clearance"] == info_b["clearance"]
+    obs_c, info_c = book_env.reset(seed=8)
+    assert info_c["gap_y"] != info_a["gap_y"]
+
+
+def test_book_params_randomize_within_ranges(book_env):
+    cfg = book_env.task_cfg
+    draws = [book_env._sample_params(np.random.default_rng(s)) for s in range(200)]
+    clearance = np.array([p.clearance for p in draws])
+    gap_y = np.array([p.gap_y for p in draws])
+    est_err = np.array([p.estimate[1] - p.gap_y for p in draws])
+    assert clearance.min() >= cfg.clearance_range[0] and clearance.max() <= cfg.clearance_range[1]
+    assert clearance.max() - clearance.min() > 0.5 * np.ptp(cfg.clearance_range)
+    assert gap_y.min() >= cfg.gap_y_range[0] and gap_y.max() <= cfg.gap_y_range[1]
+    assert np.ptp(gap_y) > 0.5 * np.ptp(cfg.gap_y_range)
+    # The policy sees the gap only through noise of the configured size.
+    assert 0.6 * cfg.gap_y_noise_std < est_err.std() < 1.4 * cfg.gap_y_noise_std
+    for p in draws[:20]:
+        books = p.row_books
+        for (y0, t0), (y1, t1) in zip(books[:-1], books[1:], strict=True):
+            assert y1 - t1 / 2 >= y0 + t0 / 2 - 1e-9  # no overlapping books
+        assert min(t for _, t in books) >= cfg.row_book_thickness_range[0]
+
+
+def test_book_gap_geometry_in_model(book_env):
+    """The compiled row has exactly one gap, of the book's thickness plus the clearance."""
+    cfg = book_env.task_cfg
+    for seed in (1, 2):
+        _, info = book_env.reset(seed=seed)
+        m = book_env.model
+        spans = []
+        for g in range(m.ngeom):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+            if name.startswith(ROW_BOOK_PREFIX):
+                y, half = m.geom_pos[g][1], m.geom_size[g][1]
+                spans.append((y - half, y + half))
+        spans.sort()
+        gaps = [b[0] - a[1] for a, b in zip(spans[:-1], spans[1:], strict=True)]
+        big = [gp for gp in gaps if gp > 1e-6]
+        assert len(big) == 1
+        assert big[0] == pytest.approx(info["gap_width"], abs=1e-9)
+        clearance = big[0] - cfg.book_size[1]
+        assert cfg.clearance_range[0] <= clearance <= cfg.clearance_range[1]
+        assert clearance == pytest.approx(info["clearance"], abs=1e-9)
+
+
+def test_book_contacts_on_row_are_fixtures(book_env):
+    """Lowering the book onto a neighbour of the gap: contacts with partner kind fixture."""
+    obs, info = book_env.reset(seed=3)
+    hang = book_env.task_cfg.book_size[2]
+    side_y = info["gap_y"] + info["gap_width"] / 2 + 0.03  # over the neighbouring book
+    x = book_env.task_cfg.shelf_x
+    _drive(book_env, np.array([x, side_y, info["row_top"] + 0.02 + hang]))
+    obs, *_, info = _drive(book_env, np.array([x, side_y, info["row_top"] - 0.01 + hang]), 15)
+    contacts = info["contacts"]
+    assert len(contacts) > 0
+    assert set(contacts.partner_kind) == {"fixture"}
+    assert all(str(n).startswith(ROW_BOOK_PREFIX) for n in contacts.partner)
+    assert info["insertion_depth"] == 0.0 and not info["is_success"]
+    assert info["book_bottom"][2] == pytest.approx(info["row_top"], abs=3e-3)
+
+
+def test_book_reward_increases_towards_gap_and_success(book_env):
+    """An oracle that knows the true gap: reward rises from start to above the gap to
+    inserted, and the inserted book counts as success (terminates the episode)."""
+    _, info = book_env.reset(seed=5)
+    cfg = book_env.task_cfg
+    hang = cfg.book_size[2]
+    r_start = book_env._task_reward(info)[0]
+    gap = np.array([cfg.shelf_x, info["gap_y"]])
+    obs, r_above, term, _, info = _drive(book_env, np.array([*gap, info["row_top"] + 0.01 + hang]))
+    assert not term and r_above > r_start
+    obs, r_half, term, _, info = _drive(book_env, np.array([*gap, info["row_top"] - 0.04 + hang]))
+    assert not term and r_half > r_above and 0.03 < info["insertion_depth"] < cfg.insert_depth
+    obs, r_end, term, _, info = _drive(book_env, np.array([*gap, info["row_top"] - 0.1 + hang]))
+    assert term and info["is_success"]
+    assert info["insertion_depth"] >= cfg.insert_depth
+    assert r_end > r_half + cfg.success_bonus / 2
+
+
+def test_book_scripted_policy_tight_clearance():
+    """The contact-guided policy finds and fills a 3 mm-clearance gap from a noisy estimate."""
+    env = BookInsertionEnv(**SMALL, task_config=BookInsertionConfig(clearance_range=(0.003, 0.003)))
+    policy = BookInsertionPolicy.for_env(env)
+    for seed in (9, 31):
+        r = run_episode(env, policy, seed)
+        assert r["success"], r["info"]["insertion_depth"]
+        assert r["info"]["clearance"] == pytest.approx(0.003)
+        # The estimate was off by far more than the clearance: the gap was found by search.
+        assert abs(env.params.estimate[1] - env.params.gap_y) > 0.015
+    env.close()
+
+
+def test_book_policy_without_contact_signal(book_env):
+    """With an empty contact signal the policy falls back on proprioception (EE stalls)."""
+    policy = BookInsertionPolicy.for_env(book_env, contact_fn=lambda obs, info: np.zeros((0, 3)))
+    assert run_episode(book_env, policy, 2)["success"]
+
+
+# ---------------------------------------------------------------------- ToolPush
+def test_push_env_checker(push_env):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(push_env, skip_render_check=True)
+
+
+def test_push_determinism_and_ranges(push_env):
+    cfg = push_env.task_cfg
+    obs_a, info_a = push_env.reset(seed=4)
+    obs_b, info_b = push_env.reset(seed=4)
+    np.testing.assert_array_equal(obs_a["task"], obs_b["task"])
+    np.testing.assert_array_equal(obs_a["proprio"], obs_b["proprio"])
+    goals, dists = [], []
+    for seed in range(4):
+        obs, info = push_env.reset(seed=seed)
+        goal, obj = info["goal"], info["object_pos"][:2]
+        np.testing.assert_allclose(obs["task"][:2], goal, atol=1e-6)
+        assert np.linalg.norm(obs["task"][2:] - obj) < 5 * cfg.object_noise_std + 1e-6
+        assert np.all(goal >= cfg.goal_region_low) and np.all(goal <= cfg.goal_region_high)
+        dists.append(np.linalg.norm(goal - push_env._object_sample.pos[:2]))
+        goals.append(goal)
+        assert not info["is_success"]
+        assert np.linalg.norm(_ee(obs) - push_env._start_pos) < 0.005
+    assert np.ptp(np.array(goals), axis=0).min() > 0.01
+    assert min(dists) >= cfg.goal_distance_range[0] - 1e-9
+    assert max(dists) <= cfg.goal_distance_range[1] + 1e-9
+    with pytest.raises(ValueError):
+        ToolPushConfig(object_shapes=("sphere",))
+
+
+def test_push_teleported_object_succeeds_and_reward_rises(push_env):
+    _, info = push_env.reset(seed=1)
+    r_start = push_env._task_reward(info)[0]
+    body = int(push_env.info_ids.object_bodies[0])
+    adr = push_env.model.jnt_qposadr[push_env.model.body_jntadr[body]]
+    halfway = 0.5 * (info["object_pos"][:2] + info["goal"])
+    push_env.data.qpos[adr : adr + 2] = halfway
+    mujoco.mj_forward(push_env.model, push_env.data)
+    r_half = push_env._task_reward(push_env._observe()[1])[0]
+    push_env.data.qpos[adr : adr + 2] = info["goal"]
+    mujoco.mj_forward(push_env.model, push_env.data)
+    info_goal = push_env._observe()[1]
+    r_goal, terminated = push_env._task_reward(info_goal)
+    assert r_start < r_half < r_goal and terminated and info_goal["is_success"]
+
+
+def test_push_scripted_policy_and_object_contacts(push_env):
+    policy = ToolPushPolicy.for_env(push_env)
+    obs, info = push_env.reset(seed=0)
+    policy.reset()
+    kinds: set[str] = set()
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = push_env.step(policy(obs, info))
+        kinds |= set(info["contacts"].partner_kind)
+    assert terminated and info["is_success"]
+    assert "object" in kinds
+
+
+# ---------------------------------------------------------------------- contact signal
+def test_contacts_from_heatmap_back_projects_to_world():
+    cfg = camera.CameraConfig(**SMALL)
+    K = cfg.intrinsics()
+    env = ToolPushEnv(**SMALL)
+    env.reset(seed=0)
+    T = env.T_cam_world
+    env.close()
+    point = np.array([0.5, 0.05, 0.02])
+    uv, z = camera.project(point[None], K, T)
+    u, v = np.rint(uv[0]).astype(int)
+    heat = np.zeros((SMALL["height"], SMALL["width"]), np.float32)
+    depth = np.zeros_like(heat)
+    heat[v, u], depth[v, u] = 1.0, z[0]
+    back = contacts_from_heatmap(heat, depth, K, T)
+    assert back.shape == (1, 3)
+    # Exact up to the pixel rounding (a pixel is ~5 mm at this distance and image size).
+    assert np.linalg.norm(back[0] - point) < 0.01
