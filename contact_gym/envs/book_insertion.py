@@ -57,8 +57,8 @@ ROW_BOOK_PREFIX = "shelf_book_"
 #: base env's 3 N m/rad so the 20 cm book hanging below the EE tilts less while it slides
 #: on the row (the scripted policy also fills 3 mm gaps at 3 N m/rad, a little slower).
 DEFAULT_STIFFNESS_ROT = 30.0
-#: Gripper-down arm posture used to seed the start IK (from the home posture, whose gripper
-#: points forward, the IK often ends in a poor local minimum above the shelf), rad.
+
+
 def default_env_config() -> EnvConfig:
     """Timing of BookInsertion-v0: 10 Hz, 10 s episodes, target box around the shelf."""
     return EnvConfig(
