@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.wrappers import Im2ContactObservation
@@ -128,7 +128,6 @@ def main(argv: list[str] | None = None) -> dict:
         vec_env_cls=vec_cls,
         vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
     )
-    venv = VecMonitor(venv)
     model = PPO(
         "MultiInputPolicy",
         venv,

@@ -1,0 +1,336 @@
+"""Ablation study of im2contact (paper Table 1 / Fig. 4): six models x seeds, two test sets.
+
+Usage::
+
+    python -m perception.ablate --seeds 5 --data data/contacts --epochs 10 --out runs/ablation
+    python -m perception.ablate --seeds 5 --data data/contacts --shifted-data data/shifted
+
+For each of the six :data:`perception.model.ABLATIONS` and each seed, a model is trained with
+:func:`perception.train.train` and its best checkpoint is evaluated with the paper's metrics on
+
+* ``sim``: held-out simulation episodes (a fixed test split of ``--data``, ``--test-fraction``
+  of the episodes, never used for training or early stopping);
+* ``sim+tof``: the same frames with time-of-flight depth noise
+  (``contact_gym.noise.DepthNoise("tof")``: axial noise, edge dropout, holes, range limits)
+  applied at test time to ``depth`` and to the object reference ``obj_ref``. Flow is left as
+  stored (it was computed on clean depth), so this under-states the shift for flow models;
+* ``shifted`` (with ``--shifted-data DIR``): every episode of a separately generated test
+  set. Post-hoc noise cannot reproduce the other shifts of a real camera: a camera pose change
+  (``contact_gym.noise.jitter_extrinsics``) changes the rendered images themselves, and
+  unseen object sizes / scenes need new rollouts; generate such a set with
+  ``python -m perception.generate`` under the shifted environment settings and pass it here.
+
+Outputs in ``--out``: ``runs/<model>/seed<k>/`` (checkpoint, metrics, TensorBoard),
+``ablation.json`` (every run's metrics and the aggregates) and ``ablation.md`` (one Table-1
+style table per test set: mean ± standard error over seeds of Recall, Precision, F1 and average
+true-positive distance in pixels).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+if __name__ == "__main__":
+    # Must precede the first `import torch`: OpenMP threads that spin while waiting make
+    # training several times slower on a CPU shared with other jobs (measured 6-10x on 2 busy
+    # cores); passive waiting costs next to nothing on an idle machine.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch.utils.data import Dataset, Subset  # noqa: E402
+
+from perception.checkpoint import load_checkpoint  # noqa: E402
+from perception.model import ABLATIONS, ModelConfig  # noqa: E402
+from perception.train import (  # noqa: E402
+    TrainConfig,
+    _json_safe,
+    add_train_arguments,
+    config_from_args,
+    evaluate,
+    train,
+    write_json,
+)
+
+__all__ = ["NoisyDepthDataset", "aggregate", "markdown_table", "run_ablation", "main"]
+
+log = logging.getLogger(__name__)
+
+METRIC_COLUMNS = (
+    ("recall", "Recall ↑"),
+    ("precision", "Precision ↑"),
+    ("f1", "F1 ↑"),
+    ("avg_tp_distance_px", "Avg. TP distance [px] ↓"),
+)
+
+
+class NoisyDepthDataset(Dataset):
+    """Wrap a frame dataset: apply a depth-noise model to ``depth`` and ``obj_ref`` per item.
+
+    The noise of item ``i`` is drawn from ``np.random.default_rng([seed, i])``, so the noisy
+    test set is the same for every model and run. ``noise`` is e.g.
+    ``contact_gym.noise.DepthNoise("tof")``.
+    """
+
+    def __init__(self, base: Dataset, noise: Any, seed: int = 0) -> None:
+        self.base = base
+        self.noise = noise
+        self.seed = int(seed)
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        item = dict(self.base[i])
+        rng = np.random.default_rng([self.seed, int(i)])
+        for key in ("depth", "obj_ref"):
+            if key in item:
+                d = item[key]
+                noisy = self.noise(d[0].numpy(), rng)
+                item[key] = torch.from_numpy(np.ascontiguousarray(noisy, np.float32))[None]
+        return item
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def aggregate(values: Sequence[float]) -> dict[str, float | int]:
+    """Mean and standard error (``std(ddof=1) / sqrt(n)``, 0 for one value) of finite values."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], np.float64)
+    if v.size == 0:
+        return {"mean": float("nan"), "se": float("nan"), "n": 0}
+    se = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else 0.0
+    return {"mean": float(v.mean()), "se": se, "n": int(v.size)}
+
+
+def markdown_table(summary: Mapping[str, Mapping[str, Mapping[str, Any]]], title: str) -> str:
+    """One Table-1 style markdown table: rows = models, columns = mean ± SE of the metrics."""
+    header = "| method | " + " | ".join(label for _, label in METRIC_COLUMNS) + " |"
+    lines = [f"### {title}", "", header, "|" + "---|" * (len(METRIC_COLUMNS) + 1)]
+    for model, metrics in summary.items():
+        cells = []
+        for key, _ in METRIC_COLUMNS:
+            a = metrics.get(key, {})
+            mean, se = a.get("mean", float("nan")), a.get("se", float("nan"))
+            digits = 2 if key == "avg_tp_distance_px" else 3
+            cells.append(
+                "n/a" if not math.isfinite(mean) else f"{mean:.{digits}f} ± {se:.{digits}f}"
+            )
+        n = max((m.get("n", 0) for m in metrics.values()), default=0)
+        lines.append(f"| {model} (n={n}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _test_sets(
+    data: str,
+    test_ids: Sequence[int],
+    shifted: str | None,
+    noise_preset: str,
+    max_test_frames: int | None,
+    seed: int,
+    load_flow: bool,
+    load_obj_ref: bool,
+    heatmap_sigma: float,
+) -> dict[str, Dataset]:
+    from contact_gym.noise import DepthNoise
+    from perception.data import ContactFrameDataset
+
+    kw = dict(
+        heatmap_sigma=heatmap_sigma, load_flow=load_flow, load_obj_ref=load_obj_ref, verify=False
+    )
+    sim: Dataset = ContactFrameDataset(data, episodes=list(test_ids), **kw)
+    if max_test_frames is not None and max_test_frames < len(sim):
+        idx = np.sort(np.random.default_rng(seed).choice(len(sim), max_test_frames, replace=False))
+        sim = Subset(sim, idx.tolist())
+    sets = {
+        "sim": sim,
+        f"sim+{noise_preset}": NoisyDepthDataset(sim, DepthNoise(noise_preset), seed),
+    }
+    if shifted:
+        sets["shifted"] = ContactFrameDataset(shifted, **{**kw, "verify": True})
+    return sets
+
+
+def run_ablation(
+    base: TrainConfig,
+    *,
+    data: str,
+    out: str | Path,
+    seeds: int = 5,
+    models: Sequence[str] | None = None,
+    shifted_data: str | None = None,
+    test_fraction: float = 0.1,
+    noise_preset: str = "tof",
+    max_test_frames: int | None = None,
+) -> dict[str, Any]:
+    """Train and evaluate ``models`` x ``seeds``; write ``ablation.json`` and ``ablation.md``.
+
+    ``base`` provides every training setting except ``data``, ``model``, ``seed``,
+    ``episodes`` and ``out_dir``. Existing runs in ``out/runs`` are overwritten (no resume).
+    """
+    from perception.data import split_episodes, verify_dataset
+
+    out = Path(out)
+    models = list(models or ABLATIONS)
+    unknown = [m for m in models if m not in ABLATIONS]
+    if unknown:
+        raise ValueError(f"unknown models {unknown}; choose from {list(ABLATIONS)}")
+    manifest = verify_dataset(data)
+    pool, test_ids = split_episodes(
+        manifest, val_fraction=test_fraction, seed=10_000 + base.split_seed
+    )
+    if not test_ids:
+        raise ValueError("the dataset has too few episodes for a test split")
+    runs: list[dict[str, Any]] = []
+    for model in models:
+        mc: ModelConfig = ModelConfig.from_name(model)
+        sets = _test_sets(
+            data,
+            test_ids,
+            shifted_data,
+            noise_preset,
+            max_test_frames,
+            seed=base.split_seed,
+            load_flow=mc.flow,
+            load_obj_ref=mc.obj_ref,
+            heatmap_sigma=base.heatmap_sigma,
+        )
+        for s in range(seeds):
+            run_dir = out / "runs" / _slug(model) / f"seed{s}"
+            cfg = TrainConfig(
+                **{
+                    **base.to_dict(),
+                    "data": data,
+                    "model": model,
+                    "seed": s,
+                    "episodes": list(pool),
+                    "out_dir": str(run_dir),
+                    "log_dir": None,
+                }
+            )
+            log.info("== %s, seed %d -> %s", model, s, run_dir)
+            result = train(cfg)
+            ckpt = load_checkpoint(result["checkpoint"])
+            net = ckpt.build_model()
+            entry: dict[str, Any] = {
+                "model": model,
+                "seed": s,
+                "checkpoint": result["checkpoint"],
+                "best_epoch": result["best_epoch"],
+                "epochs_run": result["epochs_run"],
+                "val": result["best"],
+                "test": {},
+            }
+            for name, ds in sets.items():
+                entry["test"][name] = evaluate(
+                    net,
+                    ckpt.normalization,
+                    ds,
+                    batch_size=base.eval_batch_size or 2 * base.batch_size,
+                    bf16=base.bf16,
+                    num_workers=base.num_workers,
+                    progress=base.progress,
+                    desc=f"test {name}",
+                )
+                m = entry["test"][name]
+                log.info(
+                    "   %s: P %.3f R %.3f F1 %.3f d %.2f",
+                    name,
+                    m["precision"],
+                    m["recall"],
+                    m["f1"],
+                    m["avg_tp_distance_px"],
+                )
+            runs.append(entry)
+            _write_outputs(out, runs, models, test_ids, data, shifted_data)
+    return _write_outputs(out, runs, models, test_ids, data, shifted_data)
+
+
+def _write_outputs(
+    out: Path,
+    runs: list[dict[str, Any]],
+    models: Sequence[str],
+    test_ids: Sequence[int],
+    data: str,
+    shifted: str | None,
+) -> dict[str, Any]:
+    test_names = list(dict.fromkeys(n for r in runs for n in r["test"]))
+    summary: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
+    for name in test_names:
+        summary[name] = {}
+        for model in models:
+            rs = [r["test"][name] for r in runs if r["model"] == model and name in r["test"]]
+            if rs:
+                summary[name][model] = {
+                    key: aggregate([r[key] for r in rs]) for key, _ in METRIC_COLUMNS
+                }
+    report = {
+        "data": data,
+        "shifted_data": shifted,
+        "test_episodes": [int(i) for i in test_ids],
+        "summary": summary,
+        "runs": runs,
+    }
+    write_json(out / "ablation.json", report)
+    titles = {
+        "sim": "Held-out simulation",
+        "shifted": f"Shifted test set ({shifted})",
+    }
+    md = [
+        "# im2contact ablations\n",
+        "Mean ± standard error over seeds; pooled over all frames of each test set "
+        "(NMS 0.01 / 5 px / 15 peaks, Hungarian matching, 15 px).\n",
+    ]
+    for name in test_names:
+        title = titles.get(name, f"Held-out simulation + {name.split('+', 1)[-1]} depth noise")
+        md.append(markdown_table(summary[name], title))
+    (out / "ablation.md").write_text("\n".join(md))
+    return _json_safe(report)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m perception.ablate",
+        description="Train the six Table-1 ablations x seeds and report sim / noisy / shifted metrics.",
+    )
+    p.add_argument("--data", required=True, help="training dataset (a test split is held out)")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--out", default="runs/ablation")
+    p.add_argument("--models", nargs="+", default=None, help=f"subset of {list(ABLATIONS)}")
+    p.add_argument("--shifted-data", default=None, help="separately generated shifted test set")
+    p.add_argument("--test-fraction", type=float, default=0.1)
+    p.add_argument("--noise", default="tof", help="DepthNoise preset for the noisy test set")
+    p.add_argument("--max-test-frames", type=int, default=None)
+    add_train_arguments(p, TrainConfig(epochs=10))
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    base = config_from_args(args)
+    report = run_ablation(
+        base,
+        data=args.data,
+        out=args.out,
+        seeds=args.seeds,
+        models=args.models,
+        shifted_data=args.shifted_data,
+        test_fraction=args.test_fraction,
+        noise_preset=args.noise,
+        max_test_frames=args.max_test_frames,
+    )
+    print((Path(args.out) / "ablation.md").read_text())
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""Create the shipped small im2contact model: generate data if needed, train, write weights.
+
+Usage::
+
+    python -m perception.pretrain                      # defaults: ~20-30 min on a 2-core CPU
+    python -m perception.pretrain --data data/im2contact_small --episodes 40 --epochs 8 \\
+        --model im2contact --out perception/weights/im2contact_small.pt
+
+Steps:
+
+1. if ``--data`` has no complete ``manifest.json``, run :func:`perception.generate.main`
+   (``--episodes``, ``--frames-per-episode``, ``--width``, ``--height``, ``--gen-workers``);
+   an interrupted generation resumes when rerun. An existing complete dataset is used as is.
+2. :func:`perception.train.train` on it (held-out episodes for early stopping on F1).
+3. the best checkpoint is written to ``--out`` (default: the package's
+   ``perception/weights/im2contact_small.pt``, which :meth:`Im2Contact.from_pretrained` loads by
+   default) and the training metrics next to it (same name, ``.json``); TensorBoard logs go to
+   ``--log-dir`` (default ``runs/pretrain/tb``).
+
+The defaults (40 episodes x 100 frames at 320 x 240, ``base_channels=16``, at most 8 epochs,
+early stopping after 3 epochs without a better validation F1) are sized for about 20-30 minutes
+on an otherwise idle 2-core CPU: ~2-4 min of generation (17-35 frames/s with 2 workers), then
+~2.5 min per epoch (~40 ms per training frame in float32 including data loading; bfloat16
+autocast, on by default where the CPU supports it natively, is ~1.5x faster). A busy machine is
+proportionally slower; ``--episodes``/``--epochs``/``--max-train-frames`` trade time for
+accuracy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+if __name__ == "__main__":
+    # Must precede the first `import torch`: OpenMP threads that spin while waiting make
+    # training several times slower on a CPU shared with other jobs (measured 6-10x on 2 busy
+    # cores); passive waiting costs next to nothing on an idle machine.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
+
+from perception.model import ABLATIONS  # noqa: E402
+from perception.train import TrainConfig, _json_safe, add_train_arguments, config_from_args, train  # noqa: E402
+
+__all__ = ["main", "ensure_data", "default_out", "bf16_supported"]
+
+log = logging.getLogger(__name__)
+
+DEFAULTS = TrainConfig(
+    epochs=8,
+    batch_size=16,
+    patience=3,
+    val_fraction=0.1,
+    model_overrides={"base_channels": 16},
+)
+
+
+def default_out() -> Path:
+    """``perception/weights/im2contact_small.pt`` inside the installed package."""
+    return Path(__file__).resolve().parent / "weights" / "im2contact_small.pt"
+
+
+def bf16_supported() -> bool:
+    """Whether this CPU runs bfloat16 convolutions natively (AVX512-BF16 / AMX)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except Exception:
+        return False
+
+
+def _manifest_complete(root: Path) -> bool:
+    path = root / "manifest.json"
+    if not path.is_file():
+        return False
+    try:
+        return bool(json.loads(path.read_text()).get("complete", False))
+    except (OSError, ValueError):
+        return False
+
+
+def ensure_data(
+    root: str | os.PathLike,
+    *,
+    episodes: int,
+    frames_per_episode: int | None,
+    width: int,
+    height: int,
+    workers: int,
+    seed: int = 0,
+    progress: bool = True,
+) -> Path:
+    """Generate the dataset at ``root`` with :mod:`perception.generate` unless it is complete.
+
+    Raises
+    ------
+    RuntimeError
+        The generator failed (e.g. an existing incomplete dataset with another config).
+    """
+    root = Path(root)
+    if _manifest_complete(root):
+        log.info("using the existing dataset at %s", root)
+        return root
+    from perception import generate
+
+    argv = [
+        "--episodes",
+        str(episodes),
+        "--workers",
+        str(workers),
+        "--out",
+        str(root),
+        "--width",
+        str(width),
+        "--height",
+        str(height),
+        "--seed",
+        str(seed),
+    ]
+    if frames_per_episode:
+        argv += ["--frames-per-episode", str(frames_per_episode)]
+    if not progress:
+        argv.append("--no-progress")
+    log.info("generating data: python -m perception.generate %s", " ".join(argv))
+    rc = generate.main(argv)
+    if rc:
+        raise RuntimeError(
+            f"data generation failed (exit status {rc}); see the message above. To start "
+            f"over, remove {root} or pass another --data folder"
+        )
+    return root
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m perception.pretrain",
+        description="Generate data (if missing) and train the shipped small im2contact model.",
+    )
+    p.add_argument("--data", default="data/im2contact_small", help="dataset folder")
+    p.add_argument("--episodes", type=int, default=40, help="episodes to generate")
+    p.add_argument("--frames-per-episode", type=int, default=100)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument(
+        "--gen-workers",
+        type=int,
+        default=max(1, min(os.cpu_count() or 1, 8)),
+        help="generation worker processes",
+    )
+    p.add_argument("--data-seed", type=int, default=0, help="base seed of the generated data")
+    p.add_argument("--model", default="im2contact", help=f"one of {list(ABLATIONS)}")
+    p.add_argument("--out", default=None, help=f"checkpoint path (default {default_out()})")
+    p.add_argument("--log-dir", default="runs/pretrain/tb", help="TensorBoard folder")
+    p.add_argument("--seed", type=int, default=0)
+    add_train_arguments(p, DEFAULTS)
+    # None = auto: all cores; bf16 where the CPU has native bfloat16 (AVX512-BF16 / AMX).
+    p.set_defaults(bf16=None, threads=None)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.threads is None:
+        args.threads = os.cpu_count() or 1
+    if args.bf16 is None:
+        args.bf16 = bf16_supported()
+    out = Path(args.out) if args.out else default_out()
+    try:
+        ensure_data(
+            args.data,
+            episodes=args.episodes,
+            frames_per_episode=args.frames_per_episode,
+            width=args.width,
+            height=args.height,
+            workers=args.gen_workers,
+            seed=args.data_seed,
+            progress=not args.no_progress,
+        )
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    cfg = config_from_args(
+        args,
+        data=str(args.data),
+        model=args.model,
+        out_dir=str(out.parent),
+        checkpoint_name=out.name,
+        metrics_name=out.with_suffix(".json").name,
+        log_dir=args.log_dir,
+        seed=args.seed,
+    )
+    log.info("training %s (bf16=%s, threads=%s) -> %s", args.model, cfg.bf16, cfg.threads, out)
+    result = train(cfg)
+    best = result["best"] or {}
+    summary = {
+        "checkpoint": str(out),
+        "metrics": result["metrics_file"],
+        "best_epoch": result["best_epoch"],
+        "epochs_run": result["epochs_run"],
+        "val": {k: best.get(k) for k in ("precision", "recall", "f1", "avg_tp_distance_px")},
+        "minutes": round(result["elapsed_s"] / 60.0, 1),
+    }
+    print(json.dumps(_json_safe(summary), indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,910 @@
+"""Training of im2contact and its ablations (paper §3.3 "Implementation Details", §4).
+
+:func:`train` fits an :class:`~perception.model.Im2ContactNet` with pixel-wise binary cross
+entropy (``BCEWithLogits``) against the Gaussian-blurred contact maps of a
+:class:`perception.data.ContactFrameDataset`:
+
+* crop models compute the loss on the crop region only (``forward_crop`` + ``gather_crops`` of
+  the target); outside the crop the prediction is 0 by construction, so this is both exact in
+  what it trains and several times cheaper than the full-frame loss;
+* held-out episodes are evaluated after every epoch with the paper's metrics
+  (:class:`~perception.metrics.ContactMetrics`: NMS, Hungarian matching, pooled P/R/F1, average
+  true-positive distance) on the full-frame probability map;
+* training stops early when the validation F1 has not improved for ``patience`` epochs; the
+  best checkpoint (:mod:`perception.checkpoint`) and ``metrics.json`` are written to
+  ``out_dir``; TensorBoard scalars go to ``log_dir``.
+
+The input :class:`~perception.checkpoint.Normalization` is computed from a seeded sample of
+training frames and stored in the checkpoint.
+
+The loop is structured for a later ``torchrun`` / DDP version: data loaders are built in one
+place (:func:`make_loader`, which takes a ``sampler``, e.g. a ``DistributedSampler``, and calls
+its ``set_epoch``), and the per-epoch work is in :func:`train_one_epoch` and :func:`evaluate`,
+whose metric accumulators can be merged across ranks (:meth:`ContactMetrics.merge`).
+
+Command line (a thin wrapper; :mod:`perception.pretrain` is the usual entry point)::
+
+    python -m perception.train --data DIR --model im2contact --epochs 10 --out-dir runs/x
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+if __name__ == "__main__":
+    # Must precede the first `import torch`: OpenMP threads that spin while waiting make
+    # training several times slower on a CPU shared with other jobs (measured 6-10x on 2 busy
+    # cores); passive waiting costs next to nothing on an idle machine.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+from torch.utils.data import DataLoader, Dataset, Sampler, Subset  # noqa: E402
+from tqdm.auto import tqdm  # noqa: E402
+
+import contact_gym  # noqa: E402
+from perception.checkpoint import Normalization, model_inputs, save_checkpoint  # noqa: E402
+from perception.metrics import ContactMetrics, MetricsConfig  # noqa: E402
+from perception.model import (  # noqa: E402
+    ABLATIONS,
+    Im2ContactNet,
+    ModelConfig,
+    count_parameters,
+    gather_crops,
+    paste,
+)
+
+__all__ = [
+    "TrainConfig",
+    "train",
+    "evaluate",
+    "train_one_epoch",
+    "make_loader",
+    "resolve_model_config",
+    "fit_normalization",
+    "split_ids",
+    "main",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainConfig:
+    """Settings of :func:`train`.
+
+    Attributes
+    ----------
+    data : str or None
+        Root folder of a generated dataset (``manifest.json`` + HDF5 shards). May be None only
+        when ``train()`` is given datasets directly.
+    model : str, ModelConfig or dict
+        A Table-1 name from :data:`perception.model.ABLATIONS` (or any name
+        :meth:`ModelConfig.from_name` accepts), a :class:`ModelConfig`, or a
+        ``ModelConfig.to_dict()`` dict. For a name, ``image_size`` is taken from the data.
+    model_overrides : dict
+        Extra :class:`ModelConfig` fields for a name, e.g. ``{"base_channels": 8}``.
+    epochs : int
+        Maximum number of epochs.
+    batch_size : int
+        Training batch size (frames).
+    eval_batch_size : int or None
+        Validation batch size; defaults to ``2 * batch_size``.
+    lr : float
+        AdamW learning rate.
+    weight_decay : float
+        AdamW weight decay.
+    lr_schedule : str
+        ``"cosine"`` (per-step cosine decay to 5 % of ``lr`` over ``epochs``, after a short
+        linear warm-up) or ``"constant"``.
+    grad_clip : float or None
+        Clip the global gradient norm to this (None: no clipping).
+    heatmap_sigma : float
+        Gaussian blur (pixels) of the binary contact map that gives the training target
+        (passed to the dataset).
+    pos_weight : float
+        ``pos_weight`` of ``BCEWithLogits``: weight of the positive (contact) part of each
+        pixel's loss; 1.0 is plain BCE as in the paper, > 1 counters the sparsity of contacts.
+    patience : int
+        Early stopping: stop after this many epochs without a validation-F1 improvement of more
+        than ``min_delta`` (an equal F1 with a lower validation loss also counts as an
+        improvement); 0 disables early stopping. The best epoch by the same rule is saved.
+    min_delta : float
+        Minimum F1 improvement that counts.
+    val_fraction : float
+        Fraction of the episodes held out for validation (whole episodes).
+    split_seed : int
+        Seed of the train/val episode split (kept fixed across training seeds so that every run
+        of an ablation sees the same held-out episodes).
+    episodes : list of int or None
+        Restrict training + validation to these episodes (e.g. to keep a test set apart);
+        None: all episodes of the dataset.
+    seed : int
+        Seed of the weights' init, the shuffling and the frame sub-sampling.
+    num_workers : int
+        DataLoader worker processes (0: load in the main process).
+    threads : int or None
+        ``torch.set_num_threads`` during the run, restored afterwards (None: leave as is). On a
+        machine shared with other jobs, fewer threads than cores can be much faster (OpenMP
+        threads waiting on each other).
+    bf16 : bool
+        Run forward passes under ``torch.autocast(dtype=torch.bfloat16)`` (faster on CPUs
+        with AVX512-BF16/AMX; the loss is computed in float32).
+    channels_last : bool
+        Use the channels-last memory format for the model (faster convolutions on CPU).
+    max_train_frames, max_val_frames : int or None
+        Use at most this many (seeded random) frames, for quick runs.
+    norm_frames : int
+        Number of training frames sampled to compute the input normalization.
+    out_dir : str
+        Folder for the best checkpoint and ``metrics.json``.
+    checkpoint_name, metrics_name : str
+        File names inside ``out_dir``.
+    log_dir : str or None
+        TensorBoard folder; defaults to ``out_dir/tb``.
+    flow_source : str
+        Name of the flow source (:func:`perception.flow.make_flow`) the data's flow was computed
+        with, recorded in the checkpoint so that the predictor computes flow the same way; used
+        only when the data's manifest does not say (its ``config["flow"]`` wins).
+    progress : bool
+        Show tqdm progress bars.
+    """
+
+    data: str | None = None
+    model: Any = "im2contact"
+    model_overrides: dict[str, Any] = field(default_factory=dict)
+    epochs: int = 20
+    batch_size: int = 16
+    eval_batch_size: int | None = None
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    lr_schedule: str = "cosine"
+    grad_clip: float | None = 5.0
+    heatmap_sigma: float = 2.0
+    pos_weight: float = 1.0
+    patience: int = 5
+    min_delta: float = 0.0
+    val_fraction: float = 0.1
+    split_seed: int = 0
+    episodes: list[int] | None = None
+    seed: int = 0
+    num_workers: int = 0
+    threads: int | None = None
+    bf16: bool = False
+    channels_last: bool = True
+    max_train_frames: int | None = None
+    max_val_frames: int | None = None
+    norm_frames: int = 64
+    out_dir: str = "runs/im2contact"
+    checkpoint_name: str = "best.pt"
+    metrics_name: str = "metrics.json"
+    log_dir: str | None = None
+    flow_source: str = "dis_depth"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for key in ("epochs", "batch_size", "norm_frames"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"TrainConfig.{key} must be a positive int, got {v!r}")
+        if self.eval_batch_size is not None and self.eval_batch_size < 1:
+            raise ValueError(
+                f"TrainConfig.eval_batch_size must be >= 1, got {self.eval_batch_size}"
+            )
+        if not (self.lr > 0 and self.weight_decay >= 0 and self.pos_weight > 0):
+            raise ValueError("TrainConfig: lr and pos_weight must be > 0, weight_decay >= 0")
+        if self.heatmap_sigma < 0:
+            raise ValueError(f"TrainConfig.heatmap_sigma must be >= 0, got {self.heatmap_sigma}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"TrainConfig.val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.lr_schedule not in ("cosine", "constant"):
+            raise ValueError(
+                f"TrainConfig.lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}"
+            )
+        if self.patience < 0 or self.num_workers < 0:
+            raise ValueError("TrainConfig.patience and num_workers must be >= 0")
+        for key in ("max_train_frames", "max_val_frames"):
+            v = getattr(self, key)
+            if v is not None and v < 1:
+                raise ValueError(f"TrainConfig.{key} must be None or >= 1, got {v}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serializable dict."""
+        d = asdict(self)
+        if isinstance(self.model, ModelConfig):
+            d["model"] = self.model.to_dict()
+        return d
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------
+
+
+def resolve_model_config(
+    model: Any, image_size: Sequence[int], overrides: Mapping[str, Any] | None = None
+) -> ModelConfig:
+    """The :class:`ModelConfig` of ``TrainConfig.model`` for images of ``image_size`` (H, W).
+
+    Names get ``image_size`` from the data; an explicit config must already match it.
+
+    Raises
+    ------
+    ValueError
+        Unknown name, or an explicit config whose ``image_size`` differs from the data's.
+    """
+    overrides = dict(overrides or {})
+    hw = (int(image_size[0]), int(image_size[1]))
+    if isinstance(model, str):
+        return ModelConfig.from_name(model, **{"image_size": hw, **overrides})
+    if isinstance(model, Mapping):
+        model = ModelConfig.from_dict(model)
+    if not isinstance(model, ModelConfig):
+        raise ValueError(
+            f"TrainConfig.model must be a name ({list(ABLATIONS)}), a ModelConfig or a dict, "
+            f"got {type(model).__name__}"
+        )
+    if overrides:
+        model = replace(model, **overrides)
+    if tuple(model.image_size) != hw:
+        raise ValueError(
+            f"model image_size {model.image_size} does not match the data's image size {hw}"
+        )
+    return model
+
+
+def split_ids(ids: Sequence[int], fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Deterministic split of episode ids into ``(rest, held_out)`` with ``round(fraction * n)``
+    held out (at least 1 when ``fraction > 0`` and ``n > 1``)."""
+    ids = sorted(int(i) for i in ids)
+    n_out = int(round(fraction * len(ids)))
+    if fraction > 0 and len(ids) > 1:
+        n_out = min(max(n_out, 1), len(ids) - 1)
+    perm = np.random.default_rng(seed).permutation(len(ids))
+    out = sorted(ids[i] for i in perm[:n_out])
+    rest = sorted(ids[i] for i in perm[n_out:])
+    return rest, out
+
+
+def _subsample(ds: Dataset, max_frames: int | None, seed: int) -> Dataset:
+    n = len(ds)
+    if max_frames is None or max_frames >= n:
+        return ds
+    idx = np.sort(np.random.default_rng(seed).choice(n, size=max_frames, replace=False))
+    return Subset(ds, idx.tolist())
+
+
+def _seed_worker(worker_id: int) -> None:
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)
+
+
+def make_loader(
+    dataset: Dataset,
+    batch_size: int,
+    *,
+    shuffle: bool,
+    seed: int = 0,
+    num_workers: int = 0,
+    sampler: Sampler | None = None,
+) -> DataLoader:
+    """A seeded DataLoader. Pass ``sampler`` (e.g. ``DistributedSampler``) to replace shuffling."""
+    g = torch.Generator()
+    g.manual_seed(seed)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=shuffle if sampler is None else False,
+        sampler=sampler,
+        num_workers=num_workers,
+        generator=g,
+        worker_init_fn=_seed_worker if num_workers else None,
+        persistent_workers=num_workers > 0,
+        drop_last=False,
+    )
+
+
+def fit_normalization(
+    dataset: Dataset, frames: int, seed: int, use_flow: bool = True
+) -> Normalization:
+    """:meth:`Normalization.fit` on ``frames`` seeded random items of ``dataset``."""
+    n = len(dataset)
+    if n == 0:
+        raise ValueError("cannot compute the input normalization from an empty training set")
+    idx = np.sort(np.random.default_rng(seed).choice(n, size=min(frames, n), replace=False))
+    items = [dataset[int(i)] for i in idx]
+    flows = [it["flow"] for it in items if "flow" in it] if use_flow else []
+    return Normalization.fit([it["depth"] for it in items], flows or None)
+
+
+def _batch_inputs(
+    batch: Mapping[str, Any], config: ModelConfig, norm: Normalization, device: torch.device
+) -> dict[str, torch.Tensor | None]:
+    def get(key: str) -> torch.Tensor | None:
+        v = batch.get(key)
+        return v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else None
+
+    return model_inputs(
+        config,
+        norm,
+        get("depth"),
+        ee_uv=get("ee_uv"),
+        flow=get("flow") if config.flow else None,
+        obj_ref=get("obj_ref") if config.obj_ref else None,
+        obj_ref_ee_uv=get("obj_ref_ee_uv") if config.obj_ref else None,
+    )
+
+
+def _forward_loss(
+    model: Im2ContactNet,
+    inputs: Mapping[str, torch.Tensor | None],
+    target: torch.Tensor,
+    pos_weight: torch.Tensor,
+    bf16: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """BCE on the network's region (crop or full frame); returns (loss, crop logits, windows)."""
+    dev = inputs["depth"].device.type
+    with torch.autocast(dev, dtype=torch.bfloat16, enabled=bf16):
+        logits, windows = model.forward_crop(
+            inputs["depth"],
+            ee_uv=inputs["ee_uv"],
+            flow=inputs["flow"],
+            obj_ref=inputs["obj_ref"],
+        )
+    logits = logits.float()
+    if model.config.crop:
+        target = gather_crops(target, windows, model.config.crop_size)
+    loss = F.binary_cross_entropy_with_logits(logits, target.float(), pos_weight=pos_weight)
+    return loss, logits, windows
+
+
+def _gt_list(batch: Mapping[str, Any]) -> list[np.ndarray]:
+    gt = batch["gt_uv"].cpu().numpy()
+    cnt = batch["gt_count"].cpu().numpy().reshape(-1)
+    return [gt[i, : int(cnt[i])] for i in range(gt.shape[0])]
+
+
+def _lr_factor(step: int, total: int, warmup: int, schedule: str) -> float:
+    if schedule == "constant":
+        return 1.0
+    if step < warmup:
+        return (step + 1) / warmup
+    t = (step - warmup) / max(total - warmup, 1)
+    return 0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0)))
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, np.generic):
+        return _json_safe(x.item())
+    if isinstance(x, Mapping):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write ``obj`` as JSON atomically (non-finite floats become null)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(_json_safe(obj), fh, indent=2, allow_nan=False)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Epochs
+# --------------------------------------------------------------------------------------------
+
+
+def train_one_epoch(
+    model: Im2ContactNet,
+    loader: DataLoader,
+    optimizer: torch.optim.Optimizer,
+    norm: Normalization,
+    *,
+    pos_weight: float = 1.0,
+    bf16: bool = False,
+    grad_clip: float | None = None,
+    lr_at: Any = None,
+    step: int = 0,
+    writer: Any = None,
+    device: torch.device | str = "cpu",
+    progress: bool = False,
+    desc: str = "train",
+) -> tuple[float, int]:
+    """One pass over ``loader``; returns (mean loss over frames, global step after the epoch).
+
+    ``lr_at(step) -> lr`` sets the learning rate before each step when given.
+    """
+    device = torch.device(device)
+    model.train()
+    pw = torch.tensor(float(pos_weight), device=device)
+    total, frames = 0.0, 0
+    bar = tqdm(loader, desc=desc, leave=False, disable=not progress, dynamic_ncols=True)
+    for batch in bar:
+        if lr_at is not None:
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step)
+        inputs = _batch_inputs(batch, model.config, norm, device)
+        loss, _, _ = _forward_loss(model, inputs, batch["target"].to(device), pw, bf16)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        optimizer.step()
+        b = int(batch["depth"].shape[0])
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise FloatingPointError(f"training loss became {value} at step {step}")
+        total += value * b
+        frames += b
+        if writer is not None:
+            writer.add_scalar("train/loss_step", value, step)
+        step += 1
+        bar.set_postfix(loss=f"{value:.4f}")
+    bar.close()
+    return (total / frames if frames else float("nan")), step
+
+
+@torch.no_grad()
+def evaluate(
+    model: Im2ContactNet,
+    norm: Normalization,
+    data: Dataset | DataLoader,
+    *,
+    batch_size: int = 32,
+    bf16: bool = False,
+    pos_weight: float = 1.0,
+    metrics_config: MetricsConfig | None = None,
+    num_workers: int = 0,
+    device: torch.device | str = "cpu",
+    progress: bool = False,
+    desc: str = "val",
+) -> dict[str, float | int]:
+    """Paper metrics of ``model`` on a dataset (or loader), on full-frame probability maps.
+
+    Returns :meth:`ContactMetrics.compute`'s dict plus ``loss`` (the training BCE on the
+    network's region, mean over frames).
+    """
+    device = torch.device(device)
+    loader = (
+        data
+        if isinstance(data, DataLoader)
+        else make_loader(data, batch_size, shuffle=False, num_workers=num_workers)
+    )
+    was_training = model.training
+    model.eval()
+    metrics = ContactMetrics(metrics_config)
+    pw = torch.tensor(float(pos_weight), device=device)
+    total, frames = 0.0, 0
+    try:
+        for batch in tqdm(loader, desc=desc, leave=False, disable=not progress, dynamic_ncols=True):
+            inputs = _batch_inputs(batch, model.config, norm, device)
+            loss, logits, windows = _forward_loss(
+                model, inputs, batch["target"].to(device), pw, bf16
+            )
+            prob = torch.sigmoid(logits)
+            if model.config.crop:
+                prob = paste(prob, windows, model.config.image_size, fill=0.0)
+            prob_np = prob[:, 0].cpu().numpy()
+            for p, gt in zip(prob_np, _gt_list(batch), strict=True):
+                metrics.update(p, gt)
+            b = prob_np.shape[0]
+            total += float(loss) * b
+            frames += b
+    finally:
+        model.train(was_training)
+    out = metrics.compute()
+    out["loss"] = total / frames if frames else float("nan")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# train()
+# --------------------------------------------------------------------------------------------
+
+
+def _load_datasets(cfg: TrainConfig, model_hint: Any) -> tuple[Dataset, Dataset, dict[str, Any]]:
+    """Build the train/val datasets of ``cfg.data`` (perception.data)."""
+    from perception import data as pdata
+
+    if cfg.data is None:
+        raise ValueError("TrainConfig.data is required unless train() is given datasets")
+    manifest = pdata.verify_dataset(cfg.data)
+    if cfg.episodes is None:
+        train_ids, val_ids = pdata.split_episodes(
+            manifest, val_fraction=cfg.val_fraction, seed=cfg.split_seed
+        )
+    else:
+        train_ids, val_ids = split_ids(cfg.episodes, cfg.val_fraction, cfg.split_seed)
+    flags = _component_flags(model_hint, cfg.model_overrides)
+    kw = dict(
+        heatmap_sigma=cfg.heatmap_sigma,
+        load_flow=flags["flow"],
+        load_obj_ref=flags["obj_ref"],
+        verify=False,  # verified above
+    )
+    train_set = pdata.ContactFrameDataset(cfg.data, episodes=list(train_ids), **kw)
+    val_set = (
+        pdata.ContactFrameDataset(cfg.data, episodes=list(val_ids), **kw) if len(val_ids) else None
+    )
+    gen = dict(getattr(manifest, "config", {}) or {})
+    info = {
+        "data": str(cfg.data),
+        "train_episodes": [int(i) for i in train_ids],
+        "val_episodes": [int(i) for i in val_ids],
+        # How the data's flow was computed: the predictor must compute it the same way.
+        "flow_source": gen.get("flow", cfg.flow_source),
+        "flow_preset": gen.get("flow_preset"),
+    }
+    return train_set, val_set, info
+
+
+def _component_flags(model: Any, overrides: Mapping[str, Any]) -> dict[str, bool]:
+    if isinstance(model, str):
+        cfg = ModelConfig.from_name(model)
+    elif isinstance(model, Mapping):
+        cfg = ModelConfig.from_dict(model)
+    else:
+        cfg = model
+    return {"flow": bool(cfg.flow), "obj_ref": bool(cfg.obj_ref), "crop": bool(cfg.crop)}
+
+
+def train(
+    cfg: TrainConfig,
+    *,
+    train_set: Dataset | None = None,
+    val_set: Dataset | None = None,
+    device: torch.device | str = "cpu",
+) -> dict[str, Any]:
+    """Train a model; write the best checkpoint, ``metrics.json`` and TensorBoard logs.
+
+    Parameters
+    ----------
+    cfg : TrainConfig
+    train_set, val_set : Dataset, optional
+        Use these instead of loading ``cfg.data`` (items as from
+        :class:`perception.data.ContactFrameDataset`). ``val_set`` may be None or empty: then
+        there is no early stopping and the last epoch's weights are saved.
+    device : torch device
+        Where to train (CPU by default).
+
+    Returns
+    -------
+    dict
+        The content of ``metrics.json``: ``checkpoint`` and ``metrics_file`` paths,
+        ``best_epoch``, ``best`` (validation metrics of the best epoch), ``history`` (per-epoch
+        train loss, val metrics, lr, seconds), ``epochs_run``, ``stopped_early``,
+        ``train_frames``, ``val_frames``, ``model_config``, ``normalization``,
+        ``train_config``, ``elapsed_s``.
+    """
+    threads_before = torch.get_num_threads()
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    try:
+        return _train(cfg, train_set, val_set, torch.device(device))
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _train(
+    cfg: TrainConfig, train_set: Dataset | None, val_set: Dataset | None, device: torch.device
+) -> dict[str, Any]:
+    t_start = time.perf_counter()
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed % 2**32)
+
+    data_info: dict[str, Any] = {}
+    if train_set is None:
+        train_set, loaded_val, data_info = _load_datasets(cfg, cfg.model)
+        if val_set is None:
+            val_set = loaded_val
+    if len(train_set) == 0:
+        raise ValueError("the training set is empty")
+    train_set = _subsample(train_set, cfg.max_train_frames, cfg.seed)
+    if val_set is not None and len(val_set) == 0:
+        val_set = None
+    if val_set is not None:
+        val_set = _subsample(val_set, cfg.max_val_frames, cfg.seed + 1)
+
+    first = train_set[0]
+    image_size = tuple(int(s) for s in first["depth"].shape[-2:])
+    mcfg = resolve_model_config(cfg.model, image_size, cfg.model_overrides)
+    norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
+
+    model = Im2ContactNet(mcfg).to(device)
+    if cfg.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    # torchrun/DDP: build a DistributedSampler here (and wrap the model); make_loader and the
+    # set_epoch call below already handle it.
+    train_sampler: Sampler | None = None
+    train_loader = make_loader(
+        train_set,
+        cfg.batch_size,
+        shuffle=True,
+        seed=cfg.seed,
+        num_workers=cfg.num_workers,
+        sampler=train_sampler,
+    )
+    val_loader = (
+        make_loader(
+            val_set,
+            cfg.eval_batch_size or 2 * cfg.batch_size,
+            shuffle=False,
+            num_workers=cfg.num_workers,
+        )
+        if val_set is not None
+        else None
+    )
+    steps_per_epoch = len(train_loader)
+    total_steps = steps_per_epoch * cfg.epochs
+    warmup = min(max(steps_per_epoch // 2, 1), 200)
+
+    def lr_at(step: int) -> float:
+        return cfg.lr * _lr_factor(step, total_steps, warmup, cfg.lr_schedule)
+
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / cfg.checkpoint_name
+    metrics_path = out_dir / cfg.metrics_name
+    log_dir = Path(cfg.log_dir) if cfg.log_dir else out_dir / "tb"
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(log_dir=str(log_dir))
+
+    result: dict[str, Any] = {
+        "checkpoint": str(ckpt_path),
+        "metrics_file": str(metrics_path),
+        "log_dir": str(log_dir),
+        "model_name": mcfg.name,
+        "model_config": mcfg.to_dict(),
+        "parameters": count_parameters(model),
+        "normalization": norm.to_dict(),
+        "train_config": cfg.to_dict(),
+        "package_version": contact_gym.__version__,
+        "train_frames": len(train_set),
+        "val_frames": len(val_set) if val_set is not None else 0,
+        **data_info,
+        "history": [],
+        "best_epoch": None,
+        "best": None,
+        "epochs_run": 0,
+        "stopped_early": False,
+    }
+
+    def train_info() -> dict[str, Any]:
+        keep = (
+            "model_name",
+            "train_frames",
+            "val_frames",
+            "epochs_run",
+            "best_epoch",
+            "best",
+            "stopped_early",
+            "train_config",
+            "parameters",
+            "data",
+        )
+        info = {k: result[k] for k in keep if k in result}
+        info["flow_source"] = result.get("flow_source") or cfg.flow_source
+        if result.get("flow_preset"):
+            info["flow_preset"] = result["flow_preset"]
+        info["history"] = [
+            {k: v for k, v in h.items() if k in ("epoch", "train_loss", "val")}
+            for h in result["history"]
+        ]
+        return _json_safe(info)
+
+    best_f1 = -math.inf
+    best_loss = math.inf
+    best_state: dict[str, torch.Tensor] | None = None
+    bad_epochs = 0
+    step = 0
+    try:
+        for epoch in range(1, cfg.epochs + 1):
+            t0 = time.perf_counter()
+            if hasattr(train_sampler, "set_epoch"):
+                train_sampler.set_epoch(epoch)
+            train_loss, step = train_one_epoch(
+                model,
+                train_loader,
+                optimizer,
+                norm,
+                pos_weight=cfg.pos_weight,
+                bf16=cfg.bf16,
+                grad_clip=cfg.grad_clip,
+                lr_at=lr_at,
+                step=step,
+                writer=writer,
+                device=device,
+                progress=cfg.progress,
+                desc=f"epoch {epoch}/{cfg.epochs}",
+            )
+            t_train = time.perf_counter() - t0
+            val = None
+            if val_loader is not None:
+                val = evaluate(
+                    model,
+                    norm,
+                    val_loader,
+                    bf16=cfg.bf16,
+                    pos_weight=cfg.pos_weight,
+                    device=device,
+                    progress=cfg.progress,
+                    desc=f"val {epoch}",
+                )
+            entry = {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "val": val,
+                "lr": optimizer.param_groups[0]["lr"],
+                "train_s": t_train,
+                "epoch_s": time.perf_counter() - t0,
+            }
+            result["history"].append(entry)
+            result["epochs_run"] = epoch
+            writer.add_scalar("train/loss", train_loss, epoch)
+            writer.add_scalar("train/lr", entry["lr"], epoch)
+            if val is not None:
+                for key in ("loss", "precision", "recall", "f1", "avg_tp_distance_px"):
+                    if math.isfinite(val[key]):
+                        writer.add_scalar(f"val/{key}", val[key], epoch)
+            writer.flush()
+
+            improved = (
+                val is None
+                or best_state is None
+                or val["f1"] > best_f1 + cfg.min_delta
+                # An F1 tie (e.g. 0 while the model still predicts only background) is broken
+                # by the validation loss, so that early stopping does not fire on a plateau.
+                or (val["f1"] >= best_f1 and val["loss"] < best_loss)
+            )
+            if improved:
+                if val is not None:
+                    best_f1, best_loss = val["f1"], val["loss"]
+                bad_epochs = 0
+                result["best_epoch"] = epoch
+                result["best"] = val
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+                save_checkpoint(ckpt_path, model, mcfg, norm, train_info())
+            else:
+                bad_epochs += 1
+            msg = f"epoch {epoch}: train loss {train_loss:.5f}"
+            if val is not None:
+                msg += (
+                    f", val loss {val['loss']:.5f} P {val['precision']:.3f} "
+                    f"R {val['recall']:.3f} F1 {val['f1']:.3f}"
+                    f"{' *' if improved else ''}"
+                )
+            msg += f" ({entry['epoch_s']:.1f} s)"
+            log.info(msg)
+            if cfg.progress:
+                tqdm.write(msg)
+            result["elapsed_s"] = time.perf_counter() - t_start
+            write_json(metrics_path, result)
+            if cfg.patience and val is not None and bad_epochs >= cfg.patience:
+                result["stopped_early"] = True
+                break
+    finally:
+        writer.close()
+
+    # Re-write the best checkpoint with the final training info.
+    assert best_state is not None
+    save_checkpoint(ckpt_path, best_state, mcfg, norm, train_info())
+    result["elapsed_s"] = time.perf_counter() - t_start
+    write_json(metrics_path, result)
+    return result
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+
+def add_train_arguments(p: argparse.ArgumentParser, defaults: TrainConfig | None = None) -> None:
+    """Add the common TrainConfig options to a parser (shared with pretrain/ablate)."""
+    d = defaults or TrainConfig()
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    p.add_argument("--lr-schedule", choices=("cosine", "constant"), default=d.lr_schedule)
+    p.add_argument("--heatmap-sigma", type=float, default=d.heatmap_sigma)
+    p.add_argument("--pos-weight", type=float, default=d.pos_weight)
+    p.add_argument("--patience", type=int, default=d.patience)
+    p.add_argument("--val-fraction", type=float, default=d.val_fraction)
+    p.add_argument("--num-workers", type=int, default=d.num_workers)
+    p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=d.bf16)
+    p.add_argument("--max-train-frames", type=int, default=d.max_train_frames)
+    p.add_argument("--max-val-frames", type=int, default=d.max_val_frames)
+    p.add_argument(
+        "--base-channels",
+        type=int,
+        default=d.model_overrides.get("base_channels"),
+        help="override ModelConfig.base_channels",
+    )
+    p.add_argument("--flow-source", default=d.flow_source)
+    p.add_argument("--no-progress", action="store_true", help="disable tqdm progress bars")
+
+
+def config_from_args(args: argparse.Namespace, **extra: Any) -> TrainConfig:
+    """TrainConfig from :func:`add_train_arguments` options (plus ``extra`` fields)."""
+    overrides = {}
+    if getattr(args, "base_channels", None):
+        overrides["base_channels"] = int(args.base_channels)
+    return TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        lr_schedule=args.lr_schedule,
+        heatmap_sigma=args.heatmap_sigma,
+        pos_weight=args.pos_weight,
+        patience=args.patience,
+        val_fraction=args.val_fraction,
+        num_workers=args.num_workers,
+        threads=args.threads,
+        bf16=args.bf16,
+        max_train_frames=args.max_train_frames,
+        max_val_frames=args.max_val_frames,
+        model_overrides=overrides,
+        flow_source=args.flow_source,
+        progress=not args.no_progress,
+        **extra,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(
+        prog="python -m perception.train", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--data", required=True, help="dataset root (manifest.json + shards)")
+    p.add_argument("--model", default="im2contact", help=f"one of {list(ABLATIONS)}")
+    p.add_argument("--out-dir", default="runs/im2contact")
+    p.add_argument("--log-dir", default=None)
+    p.add_argument("--seed", type=int, default=0)
+    add_train_arguments(p)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    cfg = config_from_args(
+        args,
+        data=args.data,
+        model=args.model,
+        out_dir=args.out_dir,
+        log_dir=args.log_dir,
+        seed=args.seed,
+    )
+    result = train(cfg)
+    print(json.dumps(_json_safe({"checkpoint": result["checkpoint"], "best": result["best"]})))
+    return result
+
+
+if __name__ == "__main__":
+    main()
