@@ -23,9 +23,10 @@ import gymnasium as gym
 import imageio.v2 as imageio
 import numpy as np
 import torch
+from gymnasium.wrappers import RescaleAction
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.wrappers import Im2ContactObservation
@@ -35,14 +36,24 @@ from policies.extractors import ContactFeaturesExtractor
 EVAL_SEED_BASE = 1_000_000
 
 
-def make_env(task: str, contact: str, image_size: tuple[int, int] | None, render: bool = False):
-    kwargs = {"obs_keys": ("proprio", "ee_pixel") + (("rgb",) if render else ())}
+def make_env(task: str, contact: str, image_size: tuple[int, int] | None):
+    """The task env as the agent sees it: actions in [-1, 1], contact observations added."""
+    kwargs = {"obs_keys": ("proprio", "ee_pixel")}
     if image_size is not None:
         kwargs["height"], kwargs["width"] = image_size
     env = gym.make(task, **kwargs)
+    # PPO's Gaussian starts with unit std: on the raw +-2 cm box nearly every action would be
+    # clipped to a corner. The agent acts in [-1, 1] instead.
+    ones = np.ones(env.action_space.shape, dtype=np.float32)
+    env = RescaleAction(env, -ones, ones)
     if contact != "none":
-        env = Im2ContactObservation(env, source=contact, drop_keys=("rgb",) if render else ())
+        env = Im2ContactObservation(env, source=contact)
     return env
+
+
+def vector_keys(space: gym.spaces.Dict) -> list[str]:
+    """Observation keys that VecNormalize standardizes (not the heatmap)."""
+    return [k for k, v in space.spaces.items() if k != "contact_heatmap"]
 
 
 def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2) -> np.ndarray:
@@ -58,38 +69,49 @@ def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2) -> np.n
     return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
-def evaluate(model: PPO, args, episodes: int, video_path: Path | None) -> dict:
-    env = make_env(args.task, args.contact, args.image_size, render=video_path is not None)
+def evaluate(model: PPO, stats: VecNormalize, args, episodes: int, video: Path | None) -> dict:
+    """Deterministic policy on held-out seeds; the first episode is recorded."""
+    venv = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size)])
+    venv = VecNormalize(
+        venv, training=False, norm_reward=False, norm_obs_keys=vector_keys(venv.observation_space)
+    )
+    venv.obs_rms = stats.obs_rms
+    env = venv.envs[0]
+    seeds = [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(episodes)]
     successes, returns, frames = [], [], []
-    for i in range(episodes):
-        obs, info = env.reset(seed=EVAL_SEED_BASE + args.seed * 1000 + i)
+    for i, seed in enumerate(seeds):
+        venv.seed(seed)
+        obs = venv.reset()
         done, total = False, 0.0
-        record = video_path is not None and i == 0
         while not done:
-            if record:
-                base = env.unwrapped
-                shown = None
-                if args.contact == "ground_truth":
-                    shown = info["contact_heatmap"]
-                elif args.contact == "model" and hasattr(env, "last_probability"):
-                    shown = env.last_probability
-                frames.append(overlay(base.render_depth_rgb(True)[0], shown))
-            policy_obs = {k: v for k, v in obs.items() if k in model.observation_space.spaces}
-            action, _ = model.predict(policy_obs, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
-            total += float(reward)
-            done = terminated or truncated
-        successes.append(bool(info.get("is_success", False)))
+            if video is not None and i == 0:
+                frames.append(overlay(env.unwrapped.render_depth_rgb(True)[0], _shown(env)))
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, dones, infos = venv.step(action)
+            total += float(reward[0])
+            done = bool(dones[0])
+        successes.append(bool(infos[0].get("is_success", False)))
         returns.append(total)
-    env.close()
-    if video_path is not None and frames:
-        imageio.mimsave(video_path, frames, fps=10, macro_block_size=1)
+    venv.close()
+    if video is not None and frames:
+        imageio.mimsave(video, frames, fps=10, macro_block_size=1)
     return {
         "episodes": episodes,
         "success_rate": float(np.mean(successes)),
         "mean_return": float(np.mean(returns)),
-        "seeds": [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(episodes)],
+        "seeds": seeds,
     }
+
+
+def _shown(env: gym.Env) -> np.ndarray | None:
+    """The full-frame contact map the agent was given this frame, if any."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, Im2ContactObservation):
+            if env.source == "ground_truth":
+                return env._info.get("contact_heatmap")
+            return env.last_probability
+        env = env.env
+    return None
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -128,16 +150,18 @@ def main(argv: list[str] | None = None) -> dict:
         vec_env_cls=vec_cls,
         vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
     )
+    venv = VecNormalize(venv, norm_obs_keys=vector_keys(venv.observation_space), gamma=0.98)
     model = PPO(
         "MultiInputPolicy",
         venv,
         n_steps=512,
         batch_size=256,
-        n_epochs=5,
+        n_epochs=10,
         learning_rate=3e-4,
         gamma=0.98,
         ent_coef=0.0,
         policy_kwargs={
+            "log_std_init": -0.5,
             "features_extractor_class": ContactFeaturesExtractor,
             "net_arch": {"pi": [128, 128], "vf": [128, 128]},
         },
@@ -150,10 +174,12 @@ def main(argv: list[str] | None = None) -> dict:
     model.learn(total_timesteps=args.timesteps, progress_bar=True)
     train_s = time.perf_counter() - t0
     model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
     venv.close()
 
     t0 = time.perf_counter()
-    result = evaluate(model, args, args.eval_episodes, None if args.no_video else out / "eval.mp4")
+    video = None if args.no_video else out / "eval.mp4"
+    result = evaluate(model, venv, args, args.eval_episodes, video)
     result.update(
         task=args.task,
         contact=args.contact,
