@@ -13,7 +13,10 @@ Backends: ``--workers 1`` runs everything in this process (easy to debug); more 
 ``multiprocessing`` processes started with the *spawn* method (each creates its own env and
 its own EGL context, which must not be inherited through ``fork``) that take chunks from a
 queue and report progress and finished shards back; only this process writes
-``manifest.json``. Another backend (e.g. Ray) only needs a ``run(cfg, tasks, out_dir,
+``manifest.json``. ``--backend ray`` runs the chunks as Ray tasks on a local Ray instance or,
+with ``--address``, on a cluster (:mod:`perception.ray_backend`; needs ``pip install
+contact-gym[ray]``); with it ``--workers`` is the CPUs of a local instance, or caps the tasks
+in flight on a cluster. Another backend only needs a ``run(cfg, tasks, out_dir,
 on_progress, on_done)`` method, see :class:`InProcessBackend`.
 
 Interrupting (Ctrl-C, SIGTERM, even SIGKILL) loses at most the chunks in flight: finished
@@ -496,6 +499,8 @@ def run_generation(
             backend.run(cfg, pending, out, on_progress, on_done)
         finally:
             bar.close()
+            # a backend may learn its parallelism only when it runs (Ray: the cluster's CPUs)
+            summary.workers = max(1, min(getattr(backend, "workers", 1), len(pending) or 1))
     summary.seconds = time.perf_counter() - t_start
     return summary
 
@@ -507,7 +512,33 @@ def build_parser() -> argparse.ArgumentParser:
         "from ContactPanda rollouts under the OU exploration policy.",
     )
     p.add_argument("--episodes", type=int, required=True, help="number of episodes")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (1: in-process)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local backend: worker processes (default 1: in-process); ray backend: CPUs of "
+        "a new local Ray instance (default: all cores), or with --address the most tasks "
+        "in flight",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local processes (default) or Ray tasks (pip install contact-gym[ray])",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="ray backend: cluster address ('auto': the cluster of this node, HOST:6379, "
+        "ray://HOST:10001); default: RAY_ADDRESS, else a new local Ray instance",
+    )
+    p.add_argument(
+        "--ray-transfer",
+        choices=("shared", "object-store"),
+        default="shared",
+        help="ray backend: tasks write shards into --out, which all nodes must share "
+        "(default), or ship them to this process through the object store",
+    )
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--episodes-per-shard", type=int, default=10)
@@ -545,6 +576,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
+    backend = None
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+
+            from perception.ray_backend import RayBackend
+        except ImportError:
+            print("error: --backend ray needs ray: pip install 'contact-gym[ray]'", file=sys.stderr)
+            return 2
+        local = args.address is None and not os.environ.get("RAY_ADDRESS")
+        backend = RayBackend(
+            address=args.address,
+            num_cpus=args.workers if local else None,
+            max_in_flight=None if local else args.workers,
+            transfer=args.ray_transfer.replace("-", "_"),
+        )
+    elif args.address is not None:
+        print("error: --address needs --backend ray", file=sys.stderr)
+        return 2
     import threading
 
     global _stop_requested
@@ -556,11 +609,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = run_generation(
             cfg,
             args.out,
-            workers=args.workers,
+            workers=args.workers or 1,
             overwrite=args.overwrite,
             progress=not args.no_progress,
+            backend=backend,
         )
-    except (ConfigMismatchError, CorruptDataError, WorkerError, OutputLockedError) as e:
+    except (
+        ConfigMismatchError,
+        CorruptDataError,
+        WorkerError,
+        OutputLockedError,
+        ConnectionError,
+    ) as e:  # ConnectionError: no Ray cluster at --address
         print(f"error: {e}", file=sys.stderr)
         return 2
     except (KeyboardInterrupt, GenerationAborted):

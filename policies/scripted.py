@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from contact_gym.camera import backproject
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
 
 ContactFn = Callable[[dict, dict], np.ndarray]
@@ -51,11 +52,7 @@ def contacts_from_heatmap(
     v, u = np.nonzero((heatmap >= threshold) & (depth > 0))
     if u.size == 0:
         return np.zeros((0, 3))
-    z = depth[v, u].astype(float)
-    x = (u - K[0, 2]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    pts_cam = np.stack([x, y, z, np.ones_like(z)], axis=1)
-    return (np.linalg.inv(T_cam_world) @ pts_cam.T).T[:, :3]
+    return backproject(np.column_stack([u, v]), depth[v, u], K, T_cam_world)
 
 
 # ---------------------------------------------------------------------- book insertion
