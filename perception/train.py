@@ -17,14 +17,20 @@ entropy (``BCEWithLogits``) against the Gaussian-blurred contact maps of a
 The input :class:`~perception.checkpoint.Normalization` is computed from a seeded sample of
 training frames and stored in the checkpoint.
 
-The loop is structured for a later ``torchrun`` / DDP version: data loaders are built in one
-place (:func:`make_loader`, which takes a ``sampler``, e.g. a ``DistributedSampler``, and calls
-its ``set_epoch``), and the per-epoch work is in :func:`train_one_epoch` and :func:`evaluate`,
-whose metric accumulators can be merged across ranks (:meth:`ContactMetrics.merge`).
+Data-parallel training: launched by ``torchrun``, :func:`train` joins the process group
+(:mod:`perception.distributed`; nccl on CUDA, gloo on CPU), wraps the model in
+``DistributedDataParallel`` and gives every rank its part of the training frames through a
+``DistributedSampler`` (``set_epoch`` every epoch); ``batch_size`` is per process, so the
+global batch is ``batch_size * world_size``. The reported train loss is averaged over all
+ranks; validation runs on rank 0 only, on the full validation set (so its metrics are exactly
+those a single process would compute for the same weights), and its result -- and with it
+the early-stopping decision -- is broadcast to every rank. Only rank 0 writes the checkpoint,
+``metrics.json`` and TensorBoard logs, and only rank 0 verifies the data's checksums.
 
 Command line (a thin wrapper; :mod:`perception.pretrain` is the usual entry point)::
 
     python -m perception.train --data DIR --model im2contact --epochs 10 --out-dir runs/x
+    torchrun --nproc_per_node 4 -m perception.train --data DIR --device cuda --out-dir runs/x
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler, Subset  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 import contact_gym  # noqa: E402
+from perception import distributed as pdist  # noqa: E402
 from perception.checkpoint import Normalization, model_inputs, save_checkpoint  # noqa: E402
 from perception.metrics import ContactMetrics, MetricsConfig  # noqa: E402
 from perception.model import (  # noqa: E402
@@ -528,13 +535,15 @@ def evaluate(
 # --------------------------------------------------------------------------------------------
 
 
-def _load_datasets(cfg: TrainConfig, model_hint: Any) -> tuple[Dataset, Dataset, dict[str, Any]]:
+def _load_datasets(
+    cfg: TrainConfig, model_hint: Any, checksums: bool = True
+) -> tuple[Dataset, Dataset, dict[str, Any]]:
     """Build the train/val datasets of ``cfg.data`` (perception.data)."""
     from perception import data as pdata
 
     if cfg.data is None:
         raise ValueError("TrainConfig.data is required unless train() is given datasets")
-    manifest = pdata.verify_dataset(cfg.data)
+    manifest = pdata.verify_dataset(cfg.data, checksums=checksums)
     if cfg.episodes is None:
         train_ids, val_ids = pdata.split_episodes(
             manifest, val_fraction=cfg.val_fraction, seed=cfg.split_seed
@@ -580,8 +589,12 @@ def train(
     train_set: Dataset | None = None,
     val_set: Dataset | None = None,
     device: torch.device | str = "cpu",
+    dump_weights: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Train a model; write the best checkpoint, ``metrics.json`` and TensorBoard logs.
+
+    Under ``torchrun`` this is data-parallel training (see the module docstring); ``device``
+    ``"cuda"`` then means this process's GPU, ``cuda:LOCAL_RANK``.
 
     Parameters
     ----------
@@ -592,6 +605,9 @@ def train(
         there is no early stopping and the last epoch's weights are saved.
     device : torch device
         Where to train (CPU by default).
+    dump_weights : path, optional
+        Testing aid: every rank saves its final (last-epoch) state dict as
+        ``dump_weights/rank{r}.pt``.
 
     Returns
     -------
@@ -605,22 +621,45 @@ def train(
     threads_before = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
+    ctx = pdist.init_distributed(device)
     try:
-        return _train(cfg, train_set, val_set, torch.device(device))
+        return _train(cfg, train_set, val_set, ctx.device, ctx, dump_weights)
     finally:
         torch.set_num_threads(threads_before)
+        pdist.cleanup(ctx)
+
+
+class _NoWriter:
+    """SummaryWriter stand-in of the ranks other than 0."""
+
+    def add_scalar(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def _train(
-    cfg: TrainConfig, train_set: Dataset | None, val_set: Dataset | None, device: torch.device
+    cfg: TrainConfig,
+    train_set: Dataset | None,
+    val_set: Dataset | None,
+    device: torch.device,
+    ctx: pdist.DistContext | None = None,
+    dump_weights: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
+    ctx = ctx or pdist.DistContext(device=device)
+    main_rank = ctx.is_main
+    show = cfg.progress and main_rank
     t_start = time.perf_counter()
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
 
     data_info: dict[str, Any] = {}
     if train_set is None:
-        train_set, loaded_val, data_info = _load_datasets(cfg, cfg.model)
+        train_set, loaded_val, data_info = _load_datasets(cfg, cfg.model, checksums=main_rank)
         if val_set is None:
             val_set = loaded_val
     if len(train_set) == 0:
@@ -636,14 +675,19 @@ def _train(
     mcfg = resolve_model_config(cfg.model, image_size, cfg.model_overrides)
     norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
 
-    model = Im2ContactNet(mcfg).to(device)
+    net = Im2ContactNet(mcfg).to(device)
     if cfg.channels_last:
-        model = model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        net = net.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    model = pdist.wrap_model(net, ctx)  # DDP under torchrun, else net itself
 
-    # torchrun/DDP: build a DistributedSampler here (and wrap the model); make_loader and the
-    # set_epoch call below already handle it.
     train_sampler: Sampler | None = None
+    if ctx.enabled:
+        from torch.utils.data.distributed import DistributedSampler
+
+        train_sampler = DistributedSampler(
+            train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True, seed=cfg.seed
+        )
     train_loader = make_loader(
         train_set,
         cfg.batch_size,
@@ -676,7 +720,7 @@ def _train(
     log_dir = Path(cfg.log_dir) if cfg.log_dir else out_dir / "tb"
     from torch.utils.tensorboard import SummaryWriter
 
-    writer = SummaryWriter(log_dir=str(log_dir))
+    writer = SummaryWriter(log_dir=str(log_dir)) if main_rank else _NoWriter()
 
     result: dict[str, Any] = {
         "checkpoint": str(ckpt_path),
@@ -684,7 +728,7 @@ def _train(
         "log_dir": str(log_dir),
         "model_name": mcfg.name,
         "model_config": mcfg.to_dict(),
-        "parameters": count_parameters(model),
+        "parameters": count_parameters(net),
         "normalization": norm.to_dict(),
         "train_config": cfg.to_dict(),
         "package_version": contact_gym.__version__,
@@ -697,6 +741,9 @@ def _train(
         "epochs_run": 0,
         "stopped_early": False,
     }
+    if ctx.enabled:
+        result["world_size"] = ctx.world_size
+        result["global_batch_size"] = cfg.batch_size * ctx.world_size
 
     def train_info() -> dict[str, Any]:
         keep = (
@@ -743,22 +790,29 @@ def _train(
                 step=step,
                 writer=writer,
                 device=device,
-                progress=cfg.progress,
+                progress=show,
                 desc=f"epoch {epoch}/{cfg.epochs}",
             )
+            if ctx.enabled:  # mean over the frames of all ranks
+                n_local = len(train_sampler)
+                loss_sum, n_all = pdist.all_reduce_sum([train_loss * n_local, n_local], device)
+                train_loss = loss_sum / n_all
+                pdist.broadcast_buffers(net)  # BatchNorm statistics of rank 0 everywhere
             t_train = time.perf_counter() - t0
             val = None
-            if val_loader is not None:
+            if val_loader is not None and main_rank:
                 val = evaluate(
-                    model,
+                    net,  # not the DDP wrapper: only rank 0 runs this
                     norm,
                     val_loader,
                     bf16=cfg.bf16,
                     pos_weight=cfg.pos_weight,
                     device=device,
-                    progress=cfg.progress,
+                    progress=show,
                     desc=f"val {epoch}",
                 )
+            if ctx.enabled and val_loader is not None:
+                val = pdist.broadcast_object(val)
             entry = {
                 "epoch": epoch,
                 "train_loss": train_loss,
@@ -791,10 +845,14 @@ def _train(
                 bad_epochs = 0
                 result["best_epoch"] = epoch
                 result["best"] = val
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-                save_checkpoint(ckpt_path, model, mcfg, norm, train_info())
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+                if main_rank:
+                    save_checkpoint(ckpt_path, net, mcfg, norm, train_info())
             else:
                 bad_epochs += 1
+            stop = bool(cfg.patience and val is not None and bad_epochs >= cfg.patience)
+            if ctx.enabled:  # every rank takes rank 0's decision
+                stop = pdist.broadcast_object(stop)
             msg = f"epoch {epoch}: train loss {train_loss:.5f}"
             if val is not None:
                 msg += (
@@ -803,12 +861,13 @@ def _train(
                     f"{' *' if improved else ''}"
                 )
             msg += f" ({entry['epoch_s']:.1f} s)"
-            log.info(msg)
-            if cfg.progress:
-                tqdm.write(msg)
             result["elapsed_s"] = time.perf_counter() - t_start
-            write_json(metrics_path, result)
-            if cfg.patience and val is not None and bad_epochs >= cfg.patience:
+            if main_rank:
+                log.info(msg)
+                if cfg.progress:
+                    tqdm.write(msg)
+                write_json(metrics_path, result)
+            if stop:
                 result["stopped_early"] = True
                 break
     finally:
@@ -816,9 +875,15 @@ def _train(
 
     # Re-write the best checkpoint with the final training info.
     assert best_state is not None
-    save_checkpoint(ckpt_path, best_state, mcfg, norm, train_info())
     result["elapsed_s"] = time.perf_counter() - t_start
-    write_json(metrics_path, result)
+    if main_rank:
+        save_checkpoint(ckpt_path, best_state, mcfg, norm, train_info())
+        write_json(metrics_path, result)
+    if dump_weights is not None:
+        Path(dump_weights).mkdir(parents=True, exist_ok=True)
+        final = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+        torch.save(final, Path(dump_weights) / f"rank{ctx.rank}.pt")
+    pdist.barrier(ctx)  # no rank leaves (and tears down the group) before the others are done
     return result
 
 
@@ -890,6 +955,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--out-dir", default="runs/im2contact")
     p.add_argument("--log-dir", default=None)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--device",
+        default="auto",
+        help="cpu, cuda or auto (default: cuda if available); under torchrun cuda means "
+        "cuda:LOCAL_RANK and the nccl backend, cpu the gloo backend",
+    )
+    p.add_argument("--dump-weights", default=None, help=argparse.SUPPRESS)  # tests: rank{r}.pt
     add_train_arguments(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -901,8 +973,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         log_dir=args.log_dir,
         seed=args.seed,
     )
-    result = train(cfg)
-    print(json.dumps(_json_safe({"checkpoint": result["checkpoint"], "best": result["best"]})))
+    result = train(cfg, device=args.device, dump_weights=args.dump_weights)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps(_json_safe({"checkpoint": result["checkpoint"], "best": result["best"]})))
     return result
 
 
