@@ -1,0 +1,52 @@
+"""The shipped im2contact weights load without arguments and run inside the env wrapper."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from contact_gym.envs import ContactPandaEnv
+from contact_gym.wrappers import Im2ContactObservation
+from perception.predictor import Im2Contact
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return Im2Contact.from_pretrained(threads=1)
+
+
+def test_shipped_checkpoint_is_the_full_im2contact(shipped):
+    cfg = shipped.model.config
+    assert (cfg.crop, cfg.obj_ref, cfg.flow) == (True, True, True)
+    assert tuple(cfg.image_size) == (240, 320)
+
+
+def test_shipped_model_predicts_a_crop_probability_map(shipped):
+    env = ContactPandaEnv()
+    obs, info = env.reset(seed=3)
+    ref, ref_uv, prev = env.render_object_reference(), info["ee_pixel"], obs["depth"]
+    obs, _, _, _, info = env.step(np.array([0.0, 0.0, -0.03]))
+    prob = shipped.predict(
+        obs["depth"], obs["ee_pixel"], prev_depth=prev, obj_ref=ref, obj_ref_ee_uv=ref_uv
+    )
+    env.close()
+    assert prob.shape == (240, 320) and prob.dtype == np.float32
+    assert np.isfinite(prob).all() and prob.min() >= 0.0 and prob.max() <= 1.0
+    # Outside the 90 x 110 window around the EE pixel the probability is exactly zero.
+    assert np.count_nonzero(prob) <= 90 * 110
+    u, v = obs["ee_pixel"]
+    rows, cols = np.nonzero(prob)
+    assert np.all(np.abs(rows - v) <= 90) and np.all(np.abs(cols - u) <= 110)
+
+
+def test_model_source_wrapper_steps(shipped):
+    env = Im2ContactObservation(ContactPandaEnv(), source="model", predictor=shipped)
+    obs, info = env.reset(seed=5)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(np.array([0.0, 0.0, -0.03]))
+        assert env.observation_space.contains(obs)
+    metrics = info["contact_metrics"]
+    assert set(metrics) == {"tp", "fp", "fn", "precision", "recall"}
+    assert 0.0 <= metrics["precision"] <= 1.0 and 0.0 <= metrics["recall"] <= 1.0
+    assert env.last_probability.shape == (240, 320)
+    env.close()
