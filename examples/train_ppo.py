@@ -1,7 +1,7 @@
 """Train a contact-aware PPO agent on a contact-gym task, evaluate it, save a video.
 
     python examples/train_ppo.py                                   # BookInsertion-v0, GT contacts
-    python examples/train_ppo.py --contact none --timesteps 60000
+    python examples/train_ppo.py --contact none --timesteps 40000
     python examples/train_ppo.py --task ToolPush-v0 --contact model
 
 ``--contact`` chooses what the agent sees besides proprioception and the task observation:
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--contact", choices=("none", "ground_truth", "model"), default="ground_truth"
     )
-    parser.add_argument("--timesteps", type=int, default=60_000)
+    parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--n-envs", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20)
