@@ -49,14 +49,11 @@ import numpy as np
 from gymnasium import spaces
 
 from contact_gym import control, robot, scene
-from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
+from contact_gym.envs.contact_panda import EnvConfig
+from contact_gym.envs.task import FrameTaskEnv
 
 SHELF_BODY = "bookshelf"
 ROW_BOOK_PREFIX = "shelf_book_"
-#: Rotational stiffness used when no ImpedanceConfig is given, N m/rad. Stiffer than the
-#: base env's 3 N m/rad so the 20 cm book hanging below the EE tilts less while it slides
-#: on the row (the scripted policy also fills 3 mm gaps at 3 N m/rad, a little slower).
-DEFAULT_STIFFNESS_ROT = 30.0
 
 
 def default_env_config() -> EnvConfig:
@@ -184,7 +181,7 @@ class BookTaskParams:
     rgba: np.ndarray  # (n_books, 4)
 
 
-class BookInsertionEnv(ContactPandaEnv):
+class BookInsertionEnv(FrameTaskEnv):
     """Insert a held book into a gap of a row of books (see the module docstring).
 
     Parameters
@@ -194,7 +191,7 @@ class BookInsertionEnv(ContactPandaEnv):
     env_config:
         Defaults to :func:`default_env_config` (10 s episodes); must use ``action_mode="frame"``.
     impedance_config:
-        Defaults to the base gains with ``stiffness_rot=DEFAULT_STIFFNESS_ROT``.
+        Defaults to the base gains with ``stiffness_rot=task.DEFAULT_STIFFNESS_ROT``.
     max_frame_displacement:
         Action bound per axis and frame, m.
     **kwargs:
@@ -211,26 +208,16 @@ class BookInsertionEnv(ContactPandaEnv):
         **kwargs,
     ):
         self.task_cfg = task_config or BookInsertionConfig()
-        env_config = env_config or default_env_config()
-        if env_config.action_mode != "frame":
-            raise ValueError("BookInsertionEnv supports action_mode='frame' only")
-        impedance_config = impedance_config or control.ImpedanceConfig(
-            stiffness_rot=DEFAULT_STIFFNESS_ROT
-        )
-        scene_config = scene_config or scene.SceneConfig(n_objects=0, settle_time=0.3)
-        if max_frame_displacement <= 0:
-            raise ValueError("max_frame_displacement must be positive")
         # Task parameters must exist before the base __init__ builds its first scene.
         self.params = self._default_params()
+        self._shelf_body = -1
         super().__init__(
-            env_config=env_config,
-            impedance_config=impedance_config,
-            scene_config=scene_config,
+            env_config or default_env_config(),
+            impedance_config,
+            scene_config,
+            max_frame_displacement,
             **kwargs,
         )
-        lim = min(max_frame_displacement, self.cfg.max_tick_displacement * self.ticks_per_frame)
-        self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
-        self._shelf_body = -1
 
     # ------------------------------------------------------------------ geometry
     @property

@@ -35,8 +35,8 @@ import numpy as np
 from gymnasium import spaces
 
 from contact_gym import control, robot, scene
-from contact_gym.envs.book_insertion import DEFAULT_STIFFNESS_ROT
-from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
+from contact_gym.envs.contact_panda import EnvConfig
+from contact_gym.envs.task import FrameTaskEnv
 
 GOAL_BODY = "push_goal"
 
@@ -144,7 +144,7 @@ class ToolPushConfig:
             raise ValueError("ToolPushConfig.success_tolerance must be positive")
 
 
-class ToolPushEnv(ContactPandaEnv):
+class ToolPushEnv(FrameTaskEnv):
     """Push an object to a goal with a held stick (see the module docstring).
 
     Parameters
@@ -154,7 +154,7 @@ class ToolPushEnv(ContactPandaEnv):
     env_config:
         Defaults to :func:`default_env_config`; must use ``action_mode="frame"``.
     impedance_config:
-        Defaults to the base gains with ``stiffness_rot=DEFAULT_STIFFNESS_ROT``.
+        Defaults to the base gains with ``stiffness_rot=task.DEFAULT_STIFFNESS_ROT``.
     max_frame_displacement:
         Action bound per axis and frame, m.
     **kwargs:
@@ -171,15 +171,6 @@ class ToolPushEnv(ContactPandaEnv):
         **kwargs,
     ):
         self.task_cfg = task_config or ToolPushConfig()
-        env_config = env_config or default_env_config()
-        if env_config.action_mode != "frame":
-            raise ValueError("ToolPushEnv supports action_mode='frame' only")
-        impedance_config = impedance_config or control.ImpedanceConfig(
-            stiffness_rot=DEFAULT_STIFFNESS_ROT
-        )
-        scene_config = scene_config or scene.SceneConfig(n_objects=0, settle_time=0.3)
-        if max_frame_displacement <= 0:
-            raise ValueError("max_frame_displacement must be positive")
         cfg = self.task_cfg
         self.goal = 0.5 * (np.asarray(cfg.goal_region_low) + np.asarray(cfg.goal_region_high))
         self._object_sample = self._make_object(None)
@@ -187,13 +178,12 @@ class ToolPushEnv(ContactPandaEnv):
         self._estimate = np.zeros(2)
         self._noise_rng = np.random.default_rng(0)
         super().__init__(
-            env_config=env_config,
-            impedance_config=impedance_config,
-            scene_config=scene_config,
+            env_config or default_env_config(),
+            impedance_config,
+            scene_config,
+            max_frame_displacement,
             **kwargs,
         )
-        lim = min(max_frame_displacement, self.cfg.max_tick_displacement * self.ticks_per_frame)
-        self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
 
     # ------------------------------------------------------------------ sampling
     @property

@@ -1,0 +1,55 @@
+"""Common base of the task environments (BookInsertion-v0, ToolPush-v0, ...)."""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from contact_gym import control, scene
+from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
+
+#: Rotational stiffness of task envs when no ImpedanceConfig is given, N m/rad. Stiffer than
+#: the base env's 3 N m/rad so a long held object (a 20 cm book, a 16 cm stick) tilts less
+#: while it slides (the scripted book policy also fills 3 mm gaps at 3 N m/rad, a little
+#: slower).
+DEFAULT_STIFFNESS_ROT = 30.0
+
+
+class FrameTaskEnv(ContactPandaEnv):
+    """A ContactPanda task: frame actions in a smaller box, stiffer rotation, no clutter.
+
+    Parameters
+    ----------
+    env_config:
+        Must use ``action_mode="frame"``.
+    impedance_config:
+        Defaults to the base gains with ``stiffness_rot=DEFAULT_STIFFNESS_ROT``.
+    scene_config:
+        Defaults to no environment objects and a 0.3 s settle.
+    max_frame_displacement:
+        Action bound per axis and frame, m.
+    **kwargs:
+        Passed on to :class:`ContactPandaEnv` (``width``, ``height``, ``obs_keys``, ...).
+    """
+
+    def __init__(
+        self,
+        env_config: EnvConfig,
+        impedance_config: control.ImpedanceConfig | None = None,
+        scene_config: scene.SceneConfig | None = None,
+        max_frame_displacement: float = 0.02,
+        **kwargs,
+    ):
+        if env_config.action_mode != "frame":
+            raise ValueError(f"{type(self).__name__} supports action_mode='frame' only")
+        if max_frame_displacement <= 0:
+            raise ValueError("max_frame_displacement must be positive")
+        super().__init__(
+            env_config=env_config,
+            impedance_config=impedance_config
+            or control.ImpedanceConfig(stiffness_rot=DEFAULT_STIFFNESS_ROT),
+            scene_config=scene_config or scene.SceneConfig(n_objects=0, settle_time=0.3),
+            **kwargs,
+        )
+        lim = min(max_frame_displacement, self.cfg.max_tick_displacement * self.ticks_per_frame)
+        self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
