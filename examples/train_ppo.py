@@ -69,8 +69,19 @@ def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2) -> np.n
     return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
-def evaluate(model: PPO, stats: VecNormalize, args, episodes: int, video: Path | None) -> dict:
-    """Deterministic policy on held-out seeds; the first episode is recorded."""
+def evaluate(
+    model: PPO,
+    stats: VecNormalize,
+    args,
+    episodes: int,
+    video: Path | None,
+    deterministic: bool = False,
+) -> dict:
+    """The policy on held-out seeds; the first episode is recorded.
+
+    The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
+    stall where the task needs a search, so both are reported.
+    """
     venv = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size)])
     venv = VecNormalize(
         venv, training=False, norm_reward=False, norm_obs_keys=vector_keys(venv.observation_space)
@@ -86,7 +97,7 @@ def evaluate(model: PPO, stats: VecNormalize, args, episodes: int, video: Path |
         while not done:
             if video is not None and i == 0:
                 frames.append(overlay(env.unwrapped.render_depth_rgb(True)[0], _shown(env)))
-            action, _ = model.predict(obs, deterministic=True)
+            action, _ = model.predict(obs, deterministic=deterministic)
             obs, reward, dones, infos = venv.step(action)
             total += float(reward[0])
             done = bool(dones[0])
@@ -114,6 +125,32 @@ def _shown(env: gym.Env) -> np.ndarray | None:
     return None
 
 
+def evaluate_saved(args, out: Path) -> dict:
+    """Evaluate ``out/model.zip`` with its ``vecnormalize.pkl``; updates ``out/eval.json``."""
+    for name in ("model.zip", "vecnormalize.pkl"):
+        if not (out / name).is_file():
+            raise FileNotFoundError(f"--eval-only needs {out / name} from a training run")
+    model = PPO.load(out / "model.zip", device="cpu")
+    dummy = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size)])
+    stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
+    video = None if args.no_video else out / "eval.mp4"
+    result = evaluate(model, stats, args, args.eval_episodes, video)
+    mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
+    result["success_rate_mean_action"] = mean_action["success_rate"]
+    path = out / "eval.json"
+    previous = json.loads(path.read_text()) if path.is_file() else {}
+    keep = ("timesteps", "n_envs", "train_seconds")
+    result.update({k: previous[k] for k in keep if k in previous})
+    result.update(task=args.task, contact=args.contact, seed=args.seed)
+    path.write_text(json.dumps(result, indent=2))
+    print(
+        f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "
+        f"(mean action: {result['success_rate_mean_action']:.0%}) over "
+        f"{args.eval_episodes} held-out seeds ({out})"
+    )
+    return result
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="BookInsertion-v0")
@@ -134,6 +171,9 @@ def main(argv: list[str] | None = None) -> dict:
         help="camera image size; default 120 160 (240 320 for --contact model)",
     )
     parser.add_argument("--no-video", action="store_true")
+    parser.add_argument(
+        "--eval-only", action="store_true", help="skip training: evaluate the model saved in --out"
+    )
     args = parser.parse_args(argv)
     if args.image_size is None:
         args.image_size = (240, 320) if args.contact == "model" else (120, 160)
@@ -141,6 +181,9 @@ def main(argv: list[str] | None = None) -> dict:
     out = args.out or Path("outputs") / f"ppo_{args.task}_{args.contact}_seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
+
+    if args.eval_only:
+        return evaluate_saved(args, out)
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
@@ -180,6 +223,8 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
     video = None if args.no_video else out / "eval.mp4"
     result = evaluate(model, venv, args, args.eval_episodes, video)
+    mean_action = evaluate(model, venv, args, args.eval_episodes, None, deterministic=True)
+    result["success_rate_mean_action"] = mean_action["success_rate"]
     result.update(
         task=args.task,
         contact=args.contact,
@@ -191,7 +236,8 @@ def main(argv: list[str] | None = None) -> dict:
     )
     (out / "eval.json").write_text(json.dumps(result, indent=2))
     print(
-        f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} over "
+        f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "
+        f"(mean action: {result['success_rate_mean_action']:.0%}) over "
         f"{args.eval_episodes} held-out seeds; trained {args.timesteps} steps in {train_s:.0f} s;"
         f" wrote {out}"
     )
