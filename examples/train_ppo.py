@@ -15,8 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
+
+# Idle OpenMP threads must not spin: each env subprocess runs its own torch (the contact
+# model), and spinning threads made it ~10x slower on a 2-core machine.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import cv2
 import gymnasium as gym
@@ -30,6 +35,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.wrappers import Im2ContactObservation
+from perception.predictor import Im2Contact
 from policies.extractors import ContactFeaturesExtractor
 
 #: Seeds at and above this are never used for training.
@@ -46,8 +52,12 @@ def make_env(task: str, contact: str, image_size: tuple[int, int] | None):
     # clipped to a corner. The agent acts in [-1, 1] instead.
     ones = np.ones(env.action_space.shape, dtype=np.float32)
     env = RescaleAction(env, -ones, ones)
-    if contact != "none":
-        env = Im2ContactObservation(env, source=contact)
+    if contact == "model":
+        # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
+        predictor = Im2Contact.from_pretrained(threads=1, bf16=True)
+        env = Im2ContactObservation(env, source="model", predictor=predictor)
+    elif contact == "ground_truth":
+        env = Im2ContactObservation(env, source="ground_truth")
     return env
 
 
