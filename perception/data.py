@@ -199,6 +199,13 @@ class GenerationConfig:
         The stored flow is rounded to multiples of this, px (0: no rounding beyond
         float16). The default 1/64 px is far below DIS's accuracy, exact in float16 below
         32 px, and makes the flow ~4x smaller and ~3x faster to compress than raw float16.
+    size_range:
+        Override of the object dimension range (environment and held objects), m; None keeps
+        Appendix A's (0.02, 0.3). For shifted test sets with unseen object sizes.
+    camera_offset:
+        Shift of the camera position (world frame, m), None for the default pose. The camera
+        keeps looking at the same point, so this is a pose change of the whole test set, as
+        after moving a real camera.
     """
 
     episodes: int = 1
@@ -212,6 +219,8 @@ class GenerationConfig:
     flow_preset: str = "fast"
     compression_level: int = 1
     flow_quantum: float = 1.0 / 64.0
+    size_range: tuple[float, float] | None = None
+    camera_offset: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         full = _default_episode_frames()
@@ -238,15 +247,32 @@ class GenerationConfig:
             raise ValueError(f"flow_quantum must be in [0, 1] px, got {self.flow_quantum}")
         if not 0 <= self.compression_level <= 9:
             raise ValueError(f"compression_level must be in 0..9, got {self.compression_level}")
+        if self.size_range is not None:
+            object.__setattr__(self, "size_range", tuple(float(x) for x in self.size_range))
+            lo, hi = self.size_range
+            if not 0 < lo <= hi:
+                raise ValueError(
+                    f"size_range must be (low, high) with 0 < low <= high, got {self.size_range}"
+                )
+        if self.camera_offset is not None:
+            offset = tuple(float(x) for x in self.camera_offset)
+            if len(offset) != 3 or not np.isfinite(offset).all():
+                raise ValueError(f"camera_offset must be 3 finite metres, got {offset}")
+            object.__setattr__(self, "camera_offset", offset)
 
     # The env is built from exactly these configs, and the manifest records them.
     def env_configs(self) -> dict[str, Any]:
         from contact_gym import camera, control, robot, scene
         from contact_gym.envs.contact_panda import EnvConfig
 
+        scene_kw = {} if self.size_range is None else {"size_range": self.size_range}
+        camera_kw: dict[str, Any] = {"width": self.width, "height": self.height}
+        if self.camera_offset is not None:
+            default = camera.CameraConfig()
+            camera_kw["position"] = tuple(np.add(default.position, self.camera_offset).tolist())
         return {
-            "scene_config": scene.SceneConfig(),
-            "camera_config": camera.CameraConfig(width=self.width, height=self.height),
+            "scene_config": scene.SceneConfig(**scene_kw),
+            "camera_config": camera.CameraConfig(**camera_kw),
             "robot_config": robot.RobotConfig(),
             "impedance_config": control.ImpedanceConfig(),
             "env_config": EnvConfig(action_mode="tick"),
@@ -517,7 +543,12 @@ def _get_env(cfg: GenerationConfig):
     Every episode starts with ``env.reset(seed=...)``, which rebuilds the scene, so reuse
     does not change the data.
     """
-    key = (cfg.width, cfg.height, cfg.obs_keys())
+    # Everything the env is built from: a cached env of another scene or camera must not be
+    # reused.
+    key = (
+        cfg.obs_keys(),
+        json.dumps(_jsonable({k: asdict(v) for k, v in cfg.env_configs().items()}), sort_keys=True),
+    )
     env = _ENV_CACHE.get(key)
     if env is None:
         import contact_gym  # noqa: F401  (sets MUJOCO_GL before mujoco is used)

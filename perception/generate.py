@@ -553,6 +553,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--flow-quantum", type=float, default=1.0 / 64.0, help="round stored flow to this, px"
     )
+    p.add_argument(
+        "--size-range",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("LOW", "HIGH"),
+        help="object dimension range, m (shifted sets; default Appendix A's)",
+    )
+    p.add_argument(
+        "--camera-offset",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("DX", "DY", "DZ"),
+        help="camera position shift, m (shifted sets)",
+    )
     p.add_argument("--overwrite", action="store_true", help="discard existing data in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -572,6 +588,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             flow=args.flow,
             flow_preset=args.flow_preset,
             flow_quantum=args.flow_quantum,
+            size_range=args.size_range,
+            camera_offset=args.camera_offset,
         )
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -476,3 +476,54 @@ def test_split_from_manifest(dataset_dir: Path) -> None:
     train, val = split_episodes(Manifest.load(dataset_dir), val_fraction=0.34)
     assert sorted(train + val) == [0, 1, 2] and len(val) == 1
     assert split_episodes(dataset_dir, val_fraction=0.34) == (train, val)
+
+
+def test_shifted_generation_options(tmp_path):
+    """--size-range and --camera-offset change the scene and the camera, and are recorded."""
+    base = [
+        "--episodes",
+        "1",
+        "--frames-per-episode",
+        "2",
+        "--width",
+        "80",
+        "--height",
+        "60",
+        "--no-progress",
+        "--workers",
+        "1",
+    ]
+    plain, shifted = tmp_path / "plain", tmp_path / "shifted"
+    assert main([*base, "--out", str(plain)]) == 0
+    assert (
+        main(
+            [
+                *base,
+                "--out",
+                str(shifted),
+                "--size-range",
+                "0.31",
+                "0.35",
+                "--camera-offset",
+                "0.1",
+                "0.0",
+                "-0.05",
+            ]
+        )
+        == 0
+    )
+    manifest = json.loads((shifted / "manifest.json").read_text())
+    assert manifest["config"]["size_range"] == [0.31, 0.35]
+    assert manifest["config"]["environment"]["scene_config"]["size_range"] == [0.31, 0.35]
+
+    def episode(root):
+        shard = sorted(root.glob("shard-*.h5"))[0]
+        with h5py.File(shard, "r") as f:
+            group = f["episodes"][sorted(f["episodes"])[0]]
+            return json.loads(group.attrs["held_object"]), np.asarray(group.attrs["T_cam_world"])
+
+    held, t_shifted = episode(shifted)
+    assert all(0.31 <= d <= 0.35 for d in held["size"])
+    _, t_plain = episode(plain)
+    centre = lambda t: -t[:3, :3].T @ t[:3, 3]  # noqa: E731 - camera centre in the world
+    assert np.allclose(centre(t_shifted) - centre(t_plain), [0.1, 0.0, -0.05], atol=1e-6)
