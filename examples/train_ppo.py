@@ -66,15 +66,17 @@ def vector_keys(space: gym.spaces.Dict) -> list[str]:
     return [k for k, v in space.spaces.items() if k != "contact_heatmap"]
 
 
-def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2) -> np.ndarray:
-    """Camera image with a full-frame heatmap blended on top (jet colours)."""
+def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2, gain: float = 5.0):
+    """Camera image with a full-frame heatmap blended on top (jet colours).
+
+    ``gain`` makes weak predictions visible: probabilities >= 1/gain show at full colour.
+    """
     img = rgb.astype(np.float32)
     if heatmap is not None:
-        colour = cv2.applyColorMap(
-            (np.clip(heatmap, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET
-        )[..., ::-1].astype(np.float32)
-        alpha = np.clip(heatmap, 0, 1)[..., None] * 0.7
-        img = img * (1 - alpha) + colour * alpha
+        shown = np.clip(heatmap * gain, 0, 1)
+        colour = cv2.applyColorMap((shown * 255).astype(np.uint8), cv2.COLORMAP_JET)
+        alpha = shown[..., None] * 0.7
+        img = img * (1 - alpha) + colour[..., ::-1].astype(np.float32) * alpha
     img = img.clip(0, 255).astype(np.uint8)
     return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
