@@ -25,8 +25,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from contact_gym.camera import backproject
-from perception.metrics import match, nms
+from perception.metrics import MetricsConfig, match
 
 SOURCES = ("ground_truth", "model")
 HEATMAP_MODES = ("crop", "full")
@@ -158,15 +157,18 @@ class Im2ContactObservation(gym.ObservationWrapper):
         prev = self._prev_depth if self._prev_depth is not None else depth
         kwargs = {"prev_depth": prev, "obj_ref": self._obj_ref, "obj_ref_ee_uv": self._obj_ref_uv}
         prob = self.predictor.predict(depth, ee_uv, **kwargs)
-        uv, scores = nms(prob, max_peaks=max(self.top_k, 15))
-        if len(uv):
-            iu = np.clip(np.rint(uv[:, 0]).astype(int), 0, depth.shape[1] - 1)
-            iv = np.clip(np.rint(uv[:, 1]).astype(int), 0, depth.shape[0] - 1)
-            points = backproject(uv, depth[iv, iu], info["K"], info["T_cam_world"])
-            points[depth[iv, iu] <= 0] = 0.0
-        else:
-            points = np.zeros((0, 3))
-        return prob, uv, scores, points
+        # Imported here: the ground-truth source should not need torch.
+        from perception.predictor import contacts_from_prob
+
+        found = contacts_from_prob(
+            prob,
+            depth,
+            info["K"],
+            info["T_cam_world"],
+            MetricsConfig(max_peaks=max(self.top_k, 15)),
+        )
+        points = np.nan_to_num(found.points_world, nan=0.0)  # no depth return: zeros
+        return prob, found.uv, found.scores, points
 
     def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
         if self.heatmap_mode == "crop":
