@@ -93,7 +93,8 @@ def main(argv: list[str] | None = None) -> None:
     # Frames with contacts, spread over the episode; all frames if there are too few.
     with_contact = np.flatnonzero(np.asarray(n_contacts) > 0)
     pool = with_contact if len(with_contact) >= args.tiles else np.arange(len(drawn))
-    picks = sorted({int(pool[i]) for i in np.linspace(0, len(pool) - 1, args.tiles).round()})
+    spread = np.linspace(0, len(pool) - 1, args.tiles).round().astype(int)
+    picks = sorted({int(pool[i]) for i in spread})
     labels = [f"t={i / 10:.1f}s  contacts={n_contacts[i]}" for i in picks]
     sheet = contact_sheet([drawn[i] for i in picks], labels)
     sheet_path = args.out / "contact_sheet.png"

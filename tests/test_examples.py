@@ -1,0 +1,36 @@
+"""The examples run end to end on tiny budgets and write what they promise."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import cv2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+
+import rollout  # noqa: E402
+import train_ppo  # noqa: E402
+
+
+def test_rollout_writes_video_and_contact_sheet(tmp_path):
+    rollout.main(["--frames", "6", "--tiles", "4", "--scale", "1", "--out", str(tmp_path)])
+    assert (tmp_path / "rollout.mp4").stat().st_size > 0
+    sheet = cv2.imread(str(tmp_path / "contact_sheet.png"))
+    assert sheet is not None and sheet.shape[1] == 4 * 320
+
+
+def test_train_ppo_trains_evaluates_and_saves(tmp_path):
+    result = train_ppo.main(
+        ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--out", str(tmp_path)]
+    )
+    for name in ("model.zip", "vecnormalize.pkl", "eval.json", "eval.mp4"):
+        assert (tmp_path / name).is_file(), name
+    saved = json.loads((tmp_path / "eval.json").read_text())
+    assert saved["episodes"] == 1 and 0.0 <= saved["success_rate"] <= 1.0
+    assert saved["success_rate"] == result["success_rate"]
+    again = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
+    )
+    assert again["timesteps"] == 64
