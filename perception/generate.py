@@ -40,7 +40,8 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any
 
 from perception.data import (
     FLOW_KINDS,
@@ -111,7 +112,12 @@ def prepare_output(
             raise CorruptDataError(
                 e.path, e.reason + "; use --overwrite to start over or choose another --out"
             ) from e
-        diff = config_diff(manifest.config, new_config)
+        diff = config_diff(_with_defaults(manifest.config), new_config)
+        old_episodes = int(manifest.config.get("episodes", 0))
+        if cfg.episodes > old_episodes:
+            # Growing a dataset keeps its shards: episode seeds depend only on the base
+            # seed and the episode id, so the first episodes are the same either way.
+            diff = [d for d in diff if not d.startswith("episodes:")]
         if diff:
             shown = "; ".join(diff[:8]) + (f"; ... ({len(diff)} in all)" if len(diff) > 8 else "")
             raise ConfigMismatchError(
@@ -124,6 +130,7 @@ def prepare_output(
         if changed and manifest.shards:
             warnings.warn(f"resuming {out} with different package versions {changed}", stacklevel=2)
         manifest.versions = now
+        manifest.config = new_config
     elif any(SHARD_RE.match(n) for n in names):
         raise ConfigMismatchError(
             f"{out} holds shard files but no {MANIFEST_NAME}; pass --overwrite to start over "
@@ -169,6 +176,20 @@ def prepare_output(
     manifest.save()
     pending = [(c, ids) for c, ids in planned if shard_name(c) not in manifest.shards]
     return manifest, pending, kept
+
+
+def _with_defaults(old_config: dict[str, Any]) -> dict[str, Any]:
+    """A manifest's config with the fields added since it was written at their defaults.
+
+    Fields are added with a default that reproduces the earlier behaviour, so a dataset of
+    an older version can still be resumed or grown.
+    """
+    defaults = {
+        f.name: f.default
+        for f in fields(GenerationConfig)
+        if f.default is not MISSING and f.name not in old_config
+    }
+    return {**defaults, **old_config}
 
 
 class OutputLockedError(RuntimeError):

@@ -527,3 +527,28 @@ def test_shifted_generation_options(tmp_path):
     _, t_plain = episode(plain)
     centre = lambda t: -t[:3, :3].T @ t[:3, 3]  # noqa: E731 - camera centre in the world
     assert np.allclose(centre(t_shifted) - centre(t_plain), [0.1, 0.0, -0.05], atol=1e-6)
+
+
+def test_growing_a_dataset_keeps_its_shards(dataset_dir: Path, tmp_path: Path) -> None:
+    root = _copy(dataset_dir, tmp_path / "d")
+    kept_mtime = (root / "shard-00000.h5").stat().st_mtime_ns
+    # A manifest of an older version, before the shifted-set options existed.
+    m = json.loads((root / "manifest.json").read_text())
+    del m["config"]["size_range"], m["config"]["camera_offset"]
+    (root / "manifest.json").write_text(json.dumps(m))
+
+    bigger = GenerationConfig(
+        episodes=EPISODES + 1, frames_per_episode=FRAMES, width=W, height=H,
+        episodes_per_shard=PER_SHARD,
+    )  # fmt: skip
+    summary = run_generation(bigger, root, progress=False, log=lambda *a: None)
+    # Shard 0 (episodes 0, 1) is kept; shard 1 held episode 2 only and now holds 2 and 3.
+    assert (summary.shards_kept, summary.shards_written) == (1, 1)
+    assert summary.frames == 2 * FRAMES
+    assert (root / "shard-00000.h5").stat().st_mtime_ns == kept_mtime
+    manifest = verify_dataset(root)
+    assert manifest.complete and manifest.config["episodes"] == EPISODES + 1
+    assert manifest.episode_ids == list(range(EPISODES + 1))
+    # Shrinking is still a config mismatch (it would silently keep too many episodes).
+    with pytest.raises(ConfigMismatchError, match="episodes"):
+        run_generation(CFG, root, progress=False, log=lambda *a: None)
