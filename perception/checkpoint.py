@@ -267,13 +267,16 @@ def model_inputs(
     flow: torch.Tensor | None = None,
     obj_ref: torch.Tensor | None = None,
     obj_ref_ee_uv: torch.Tensor | None = None,
+    windows: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor | None]:
     """Raw batch tensors -> normalized keyword arguments for :class:`Im2ContactNet`.
 
     ``depth`` (B, 1, H, W) metres, ``ee_uv`` (B, 2), ``flow`` (B, 2, H, W) px, ``obj_ref``
     either full-frame (B, 1, H, W) with ``obj_ref_ee_uv`` (B, 2) or an already cut
     (B, 1, *obj_ref_size) crop (then ``obj_ref_ee_uv`` may be None). Inputs the config does
-    not use are dropped (None). Returns ``dict(depth=, ee_uv=, flow=, obj_ref=)``.
+    not use are dropped (None). Returns ``dict(depth=, ee_uv=, flow=, obj_ref=)``, plus
+    ``windows=`` when given: then ``depth`` and ``flow`` are already cut to ``crop_size`` at
+    those ``(top, left)`` windows (:class:`perception.cache.CropCache`).
     """
     out: dict[str, torch.Tensor | None] = {
         "depth": norm.depth(depth),
@@ -293,6 +296,8 @@ def model_inputs(
                 + ("" if obj_ref_ee_uv is not None else " and no obj_ref_ee_uv")
             )
         out["obj_ref"] = norm.depth(obj_ref)
+    if windows is not None:
+        out["windows"] = windows
     return out
 
 

@@ -173,8 +173,10 @@ class _CropForward(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, depth, ee_uv=None, flow=None, obj_ref=None):
-        return self.net.forward_crop(depth, ee_uv=ee_uv, flow=flow, obj_ref=obj_ref)
+    def forward(self, depth, ee_uv=None, flow=None, obj_ref=None, windows=None):
+        return self.net.forward_crop(
+            depth, ee_uv=ee_uv, flow=flow, obj_ref=obj_ref, windows=windows
+        )
 
 
 class DDPNet(nn.parallel.DistributedDataParallel):
@@ -189,8 +191,8 @@ class DDPNet(nn.parallel.DistributedDataParallel):
     def config(self):
         return self.module.net.config
 
-    def forward_crop(self, depth, ee_uv=None, flow=None, obj_ref=None):
-        return self(depth, ee_uv=ee_uv, flow=flow, obj_ref=obj_ref)
+    def forward_crop(self, depth, ee_uv=None, flow=None, obj_ref=None, windows=None):
+        return self(depth, ee_uv=ee_uv, flow=flow, obj_ref=obj_ref, windows=windows)
 
 
 def wrap_model(net: nn.Module, ctx: DistContext) -> nn.Module:

@@ -54,6 +54,7 @@ __all__ = [
     "gather_crops",
     "paste",
     "Im2ContactNet",
+    "gated_logits",
     "count_parameters",
 ]
 
@@ -121,6 +122,13 @@ class ModelConfig:
         ``(rows, cols)`` of the end-effector crop (used when ``crop`` is True).
     obj_ref_size : tuple[int, int]
         ``(rows, cols)`` of the object-reference depth crop (used when ``obj_ref`` is True).
+    contact_gate : bool
+        Not in the paper: a frame-level "is there contact" head (global average and max
+        pooling of the bottleneck, a 2-layer MLP) whose probability multiplies the per-pixel
+        probabilities, ``p(u, v) = p(contact) * p(u, v | contact)``. The output is still one
+        logit map trained with the same pixel-wise BCE; the gate only lets the network say
+        "no contact in this frame" with one number instead of at every pixel. Off by
+        default, so the Table-1 configurations are the paper's.
     """
 
     crop: bool = True
@@ -131,9 +139,10 @@ class ModelConfig:
     image_size: tuple[int, int] = (240, 320)
     crop_size: tuple[int, int] = (90, 110)
     obj_ref_size: tuple[int, int] = (90, 110)
+    contact_gate: bool = False
 
     def __post_init__(self) -> None:
-        for key in ("crop", "obj_ref", "flow"):
+        for key in ("crop", "obj_ref", "flow", "contact_gate"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"ModelConfig.{key} must be a bool, got {getattr(self, key)!r}")
         for key in ("base_channels", "depth"):
@@ -554,6 +563,16 @@ class Im2ContactNet(nn.Module):
         self.ups = nn.ModuleList(_Up(widths[i + 1], widths[i]) for i in reversed(range(cfg.depth)))
         self.head = nn.Conv2d(widths[0], 1, 1)
         nn.init.constant_(self.head.bias, HEAD_BIAS_INIT)
+        if cfg.contact_gate:
+            self.gate = nn.Sequential(
+                nn.Linear(2 * widths[-1], 64), nn.ReLU(inplace=True), nn.Linear(64, 1)
+            )
+            # Start at p(contact) ~ 0.5 and p(pixel | contact) at twice the plain prior, so
+            # the initial output equals the ungated model's.
+            nn.init.zeros_(self.gate[2].bias)
+            nn.init.constant_(self.head.bias, math.log(0.02 / 0.98))
+        else:
+            self.gate = None
 
     # ----------------------------------------------------------------------------- inputs
 
@@ -589,15 +608,28 @@ class Im2ContactNet(nn.Module):
         flow: torch.Tensor | None,
         obj_ref: torch.Tensor | None,
         obj_ref_features: torch.Tensor | None,
+        windows: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Validate the inputs; build the U-Net input, the windows and the obj-ref features."""
         cfg = self.config
-        depth = self._check_image("depth", depth, 1, cfg.image_size, None)
+        if windows is not None and not cfg.crop:
+            raise ValueError(f"{cfg.name!r} model does not crop: pass full frames, no windows")
+        size = cfg.crop_size if windows is not None else cfg.image_size
+        depth = self._check_image("depth", depth, 1, size, None)
         B = depth.shape[0]
         parts = [depth]
         if cfg.flow:
-            parts.append(self._check_image("flow", flow, 2, cfg.image_size, B).to(depth.dtype))
-        if cfg.crop:
+            parts.append(self._check_image("flow", flow, 2, size, B).to(depth.dtype))
+        if windows is not None:
+            if not isinstance(windows, torch.Tensor):
+                raise ValueError(f"windows must be a torch.Tensor, got {type(windows).__name__}")
+            _check_windows(windows, B, cfg.crop_size, cfg.image_size)
+            windows = windows.to(depth.device)
+            coords = coordconv_channels(
+                windows[:, 0], windows[:, 1], cfg.crop_size, cfg.image_size, dtype=depth.dtype
+            )
+            x = torch.cat([*parts, coords], dim=1)
+        elif cfg.crop:
             if ee_uv is None:
                 raise ValueError(
                     f"{cfg.name!r} model crops around the end-effector and requires ee_uv "
@@ -682,9 +714,14 @@ class Im2ContactNet(nn.Module):
             if ref.shape[-2:] != y.shape[-2:]:
                 ref = F.interpolate(ref, size=y.shape[-2:], mode="bilinear", align_corners=False)
             y = self.fuse(torch.cat([y, ref.to(y.dtype)], dim=1))
+        gate = None
+        if self.gate is not None:
+            pooled = torch.cat([y.mean(dim=(2, 3)), y.amax(dim=(2, 3))], dim=1)
+            gate = self.gate(pooled)[:, :, None, None]
         for up, skip in zip(self.ups, reversed(feats[:-1]), strict=True):
             y = up(y, skip)
-        return self.head(y)
+        logits = self.head(y)
+        return logits if gate is None else gated_logits(logits, gate)
 
     def forward_crop(
         self,
@@ -694,6 +731,7 @@ class Im2ContactNet(nn.Module):
         obj_ref: torch.Tensor | None = None,
         *,
         obj_ref_features: torch.Tensor | None = None,
+        windows: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits on the network's input region only, and where that region is.
 
@@ -701,6 +739,10 @@ class Im2ContactNet(nn.Module):
         ----------
         depth, ee_uv, flow, obj_ref, obj_ref_features
             As in :meth:`forward`.
+        windows : (B, 2) int64 tensor, optional
+            Crop models only: ``depth`` and ``flow`` are already cut to ``crop_size`` at these
+            ``(top, left)`` windows (e.g. by :class:`perception.cache.CropCache`, which uses
+            :func:`crop_windows` as the model does); ``ee_uv`` is then ignored.
 
         Returns
         -------
@@ -713,7 +755,7 @@ class Im2ContactNet(nn.Module):
             :meth:`forward`'s output; ``gather_crops(target, windows, config.input_size)``
             cuts the matching target.
         """
-        x, windows, ref = self._prepare(depth, ee_uv, flow, obj_ref, obj_ref_features)
+        x, windows, ref = self._prepare(depth, ee_uv, flow, obj_ref, obj_ref_features, windows)
         return self._unet(x, ref), windows
 
     def forward(
@@ -774,6 +816,18 @@ class Im2ContactNet(nn.Module):
 
     def extra_repr(self) -> str:
         return f"name={self.config.name!r}, config={self.config}"
+
+
+def gated_logits(pixel_logits: torch.Tensor, gate_logits: torch.Tensor) -> torch.Tensor:
+    """``logit(sigmoid(pixel_logits) * sigmoid(gate_logits))``, computed in log space.
+
+    Float32 whatever the inputs' dtype (the product of two probabilities near 1 needs it).
+    The result is at most ~16.6 (``p = 1 - 6e-8``) so that it stays finite.
+    """
+    log_p = F.logsigmoid(pixel_logits.float()) + F.logsigmoid(gate_logits.float())
+    log_p = log_p.clamp(max=-6e-8)
+    # log(1 - p) = log(-expm1(log p)), accurate for p near 1 as well as near 0.
+    return log_p - torch.log(-torch.expm1(log_p))
 
 
 def count_parameters(model: nn.Module, trainable_only: bool = True) -> int:

@@ -56,7 +56,7 @@ if __name__ == "__main__":
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
-from torch.utils.data import DataLoader, Dataset, Sampler, Subset  # noqa: E402
+from torch.utils.data import DataLoader, Dataset, RandomSampler, Sampler, Subset  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 import contact_gym  # noqa: E402
@@ -151,7 +151,16 @@ class TrainConfig:
     channels_last : bool
         Use the channels-last memory format for the model (faster convolutions on CPU).
     max_train_frames, max_val_frames : int or None
-        Use at most this many (seeded random) frames, for quick runs.
+        Use at most this many (seeded random) frames, the same ones every epoch, for quick
+        runs.
+    train_frames_per_epoch : int or None
+        Draw this many training frames anew each epoch (seeded, without replacement within an
+        epoch), so that short epochs (frequent validation) still see all the data over the
+        run; None: every epoch is a pass over the whole training set. Not under torchrun.
+    cache_crops : bool
+        Crop models: read every frame once and keep only the end-effector crops in memory
+        (:class:`perception.cache.CropCache`, ~80 kB a frame for 90 x 110), instead of
+        decompressing full frames from the shards every epoch. Full-frame models ignore it.
     norm_frames : int
         Number of training frames sampled to compute the input normalization.
     out_dir : str
@@ -192,6 +201,8 @@ class TrainConfig:
     channels_last: bool = True
     max_train_frames: int | None = None
     max_val_frames: int | None = None
+    train_frames_per_epoch: int | None = None
+    cache_crops: bool = True
     norm_frames: int = 64
     out_dir: str = "runs/im2contact"
     checkpoint_name: str = "best.pt"
@@ -221,7 +232,7 @@ class TrainConfig:
             )
         if self.patience < 0 or self.num_workers < 0:
             raise ValueError("TrainConfig.patience and num_workers must be >= 0")
-        for key in ("max_train_frames", "max_val_frames"):
+        for key in ("max_train_frames", "max_val_frames", "train_frames_per_epoch"):
             v = getattr(self, key)
             if v is not None and v < 1:
                 raise ValueError(f"TrainConfig.{key} must be None or >= 1, got {v}")
@@ -350,6 +361,7 @@ def _batch_inputs(
         flow=get("flow") if config.flow else None,
         obj_ref=get("obj_ref") if config.obj_ref else None,
         obj_ref_ee_uv=get("obj_ref_ee_uv") if config.obj_ref else None,
+        windows=get("window"),
     )
 
 
@@ -368,9 +380,10 @@ def _forward_loss(
             ee_uv=inputs["ee_uv"],
             flow=inputs["flow"],
             obj_ref=inputs["obj_ref"],
+            windows=inputs.get("windows"),
         )
     logits = logits.float()
-    if model.config.crop:
+    if model.config.crop and inputs.get("windows") is None:
         target = gather_crops(target, windows, model.config.crop_size)
     loss = F.binary_cross_entropy_with_logits(logits, target.float(), pos_weight=pos_weight)
     return loss, logits, windows
@@ -674,6 +687,25 @@ def _train(
     image_size = tuple(int(s) for s in first["depth"].shape[-2:])
     mcfg = resolve_model_config(cfg.model, image_size, cfg.model_overrides)
     norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
+    num_workers = cfg.num_workers
+    if cfg.cache_crops and mcfg.crop:
+        from perception.cache import CropCache
+
+        t0 = time.perf_counter()
+        kw = dict(num_workers=cfg.num_workers, progress=show)
+        train_set = CropCache(train_set, mcfg, **kw)
+        nbytes = train_set.nbytes
+        if val_set is not None:
+            val_set = CropCache(val_set, mcfg, **kw)
+            nbytes += val_set.nbytes
+        num_workers = 0  # in memory: indexing is cheaper than inter-process transfer
+        if main_rank:
+            log.info(
+                "cached %d frames of crops (%.2f GB) in %.1f s",
+                len(train_set) + (len(val_set) if val_set is not None else 0),
+                nbytes / 1e9,
+                time.perf_counter() - t0,
+            )
 
     net = Im2ContactNet(mcfg).to(device)
     if cfg.channels_last:
@@ -682,6 +714,17 @@ def _train(
     model = pdist.wrap_model(net, ctx)  # DDP under torchrun, else net itself
 
     train_sampler: Sampler | None = None
+    if cfg.train_frames_per_epoch is not None and ctx.enabled:
+        raise ValueError(
+            "TrainConfig.train_frames_per_epoch is not supported under torchrun; use "
+            "max_train_frames (a fixed subset) or whole epochs"
+        )
+    if cfg.train_frames_per_epoch is not None and cfg.train_frames_per_epoch < len(train_set):
+        g = torch.Generator()
+        g.manual_seed(cfg.seed)
+        train_sampler = RandomSampler(
+            train_set, replacement=False, num_samples=cfg.train_frames_per_epoch, generator=g
+        )
     if ctx.enabled:
         from torch.utils.data.distributed import DistributedSampler
 
@@ -693,7 +736,7 @@ def _train(
         cfg.batch_size,
         shuffle=True,
         seed=cfg.seed,
-        num_workers=cfg.num_workers,
+        num_workers=num_workers,
         sampler=train_sampler,
     )
     val_loader = (
@@ -701,7 +744,7 @@ def _train(
             val_set,
             cfg.eval_batch_size or 2 * cfg.batch_size,
             shuffle=False,
-            num_workers=cfg.num_workers,
+            num_workers=num_workers,
         )
         if val_set is not None
         else None
@@ -910,6 +953,24 @@ def add_train_arguments(p: argparse.ArgumentParser, defaults: TrainConfig | None
     p.add_argument("--max-train-frames", type=int, default=d.max_train_frames)
     p.add_argument("--max-val-frames", type=int, default=d.max_val_frames)
     p.add_argument(
+        "--train-frames-per-epoch",
+        type=int,
+        default=d.train_frames_per_epoch,
+        help="draw this many training frames anew each epoch (default: whole epochs)",
+    )
+    p.add_argument(
+        "--cache-crops",
+        action=argparse.BooleanOptionalAction,
+        default=d.cache_crops,
+        help="crop models: keep the end-effector crops of all frames in memory",
+    )
+    p.add_argument(
+        "--contact-gate",
+        action=argparse.BooleanOptionalAction,
+        default=d.model_overrides.get("contact_gate"),
+        help="override ModelConfig.contact_gate (frame-level contact head, not in the paper)",
+    )
+    p.add_argument(
         "--base-channels",
         type=int,
         default=d.model_overrides.get("base_channels"),
@@ -924,6 +985,8 @@ def config_from_args(args: argparse.Namespace, **extra: Any) -> TrainConfig:
     overrides = {}
     if getattr(args, "base_channels", None):
         overrides["base_channels"] = int(args.base_channels)
+    if getattr(args, "contact_gate", None) is not None:
+        overrides["contact_gate"] = bool(args.contact_gate)
     return TrainConfig(
         epochs=args.epochs,
         batch_size=args.batch_size,
@@ -939,6 +1002,8 @@ def config_from_args(args: argparse.Namespace, **extra: Any) -> TrainConfig:
         bf16=args.bf16,
         max_train_frames=args.max_train_frames,
         max_val_frames=args.max_val_frames,
+        train_frames_per_epoch=args.train_frames_per_epoch,
+        cache_crops=args.cache_crops,
         model_overrides=overrides,
         flow_source=args.flow_source,
         progress=not args.no_progress,

@@ -328,3 +328,133 @@ def test_train_on_generated_data_end_to_end(tmp_path):
     val = evaluate(ckpt.build_model(), ckpt.normalization, val_set)
     assert val["frames"] == 6
     assert val["loss"] == pytest.approx(result["best"]["loss"], rel=1e-3)
+
+
+# ------------------------------------------------------------------------------ crop cache
+
+
+def test_crop_cache_matches_full_frame_path() -> None:
+    """Cached crops give the same network input, logits, target and windows as cropping
+    full frames inside the model."""
+    from perception.cache import CropCache
+    from perception.model import gather_crops
+    from perception.train import _batch_inputs, _forward_loss
+
+    cfg = small_cfg()
+    ds = FakeContactDataset(12, seed=5)
+    # Depth in whole millimetres, flow in float16: what the shards store, so the cache is exact.
+    for it in ds.items:
+        it["depth"] = torch.round(it["depth"] * 1000) / 1000
+        it["obj_ref"] = torch.round(it["obj_ref"] * 1000) / 1000
+        it["flow"] = it["flow"].half().float()
+        it["target"] = it["target"].half().float()
+    cache = CropCache(ds, cfg, batch_size=5, progress=False)
+    assert len(cache) == 12 and cache.nbytes > 0
+    torch.manual_seed(0)
+    net = Im2ContactNet(cfg).eval()
+    norm = Normalization(depth_mean=1.0, depth_std=0.3, flow_scale=2.0)
+    collate = torch.utils.data.default_collate
+    full = collate([ds[i] for i in range(12)])
+    cached = collate([cache[i] for i in range(12)])
+    assert cached["depth"].shape == (12, 1, *cfg.crop_size)
+    assert torch.equal(cached["gt_uv"], full["gt_uv"])
+    pw = torch.tensor(1.0)
+    with torch.no_grad():
+        loss_f, logits_f, win_f = _forward_loss(
+            net, _batch_inputs(full, cfg, norm, torch.device("cpu")), full["target"], pw, False
+        )
+        loss_c, logits_c, win_c = _forward_loss(
+            net, _batch_inputs(cached, cfg, norm, torch.device("cpu")), cached["target"], pw, False
+        )
+    assert torch.equal(win_f, win_c)
+    assert torch.equal(cached["target"], gather_crops(full["target"], win_f, cfg.crop_size))
+    torch.testing.assert_close(logits_c, logits_f, rtol=1e-5, atol=1e-5)
+    assert abs(float(loss_c) - float(loss_f)) < 1e-6
+
+
+def test_crop_cache_refuses_full_frame_models() -> None:
+    from perception.cache import CropCache
+
+    with pytest.raises(ValueError, match="crop model"):
+        CropCache(FakeContactDataset(2), small_cfg("U-Net Depth"), progress=False)
+
+
+def test_windows_input_validated() -> None:
+    cfg = small_cfg()
+    net = Im2ContactNet(cfg).eval()
+    depth = torch.zeros(2, 1, *cfg.crop_size)
+    flow = torch.zeros(2, 2, *cfg.crop_size)
+    ref = torch.zeros(2, 1, *cfg.obj_ref_size)
+    ok = torch.tensor([[0, 0], [H - 30, W - 40]])
+    logits, win = net.forward_crop(depth, flow=flow, obj_ref=ref, windows=ok)
+    assert logits.shape == (2, 1, *cfg.crop_size) and torch.equal(win, ok)
+    with pytest.raises(ValueError, match="inside the image"):
+        net.forward_crop(depth, flow=flow, obj_ref=ref, windows=torch.tensor([[0, 0], [H, 0]]))
+    with pytest.raises(ValueError, match="depth must have shape"):
+        net.forward_crop(torch.zeros(2, 1, H, W), flow=flow, obj_ref=ref, windows=ok)
+    full = Im2ContactNet(small_cfg("U-Net Depth"))
+    with pytest.raises(ValueError, match="does not crop"):
+        full.forward_crop(torch.zeros(2, 1, H, W), windows=ok)
+
+
+def test_contact_gate_product_and_training(tmp_path) -> None:
+    from perception.model import gated_logits
+
+    pix = torch.tensor([-30.0, -3.0, 0.0, 5.0, 40.0])
+    gate = torch.tensor([2.0, -1.0, 0.0, 30.0, 40.0])
+    p = torch.sigmoid(gated_logits(pix, gate))
+    expected = torch.sigmoid(pix.double()) * torch.sigmoid(gate.double())
+    torch.testing.assert_close(p.double(), expected, rtol=1e-5, atol=1e-7)
+    assert torch.isfinite(gated_logits(pix, gate)).all()
+
+    cfg = small_cfg(contact_gate=True)
+    net = Im2ContactNet(cfg)
+    assert net.gate is not None
+    # Initial output: the plain model's prior of 0.01.
+    it = torch.utils.data.default_collate([FakeContactDataset(2)[i] for i in range(2)])
+    norm = Normalization(depth_mean=1.0, depth_std=0.3, flow_scale=2.0)
+    inputs = model_inputs(cfg, norm, it["depth"], it["ee_uv"], it["flow"], it["obj_ref"],
+                          it["obj_ref_ee_uv"])  # fmt: skip
+    with torch.no_grad():
+        logits, _ = net.eval().forward_crop(
+            inputs["depth"], inputs["ee_uv"], inputs["flow"], inputs["obj_ref"]
+        )
+    assert logits.shape == (2, 1, *cfg.crop_size)
+    result = train(
+        TrainConfig(
+            model=cfg,
+            epochs=2,
+            batch_size=8,
+            lr=3e-3,
+            patience=0,
+            out_dir=str(tmp_path),
+            progress=False,
+            norm_frames=8,
+            threads=1,
+        ),  # fmt: skip
+        train_set=FakeContactDataset(32, seed=1),
+        val_set=FakeContactDataset(8, seed=2),
+    )
+    assert result["history"][1]["train_loss"] < result["history"][0]["train_loss"]
+    ckpt = load_checkpoint(result["checkpoint"])
+    assert ckpt.model_config.contact_gate
+    assert ckpt.build_model().gate is not None
+
+
+def test_frames_per_epoch_redraws(tmp_path) -> None:
+    cfg = TrainConfig(
+        model="im2contact", model_overrides=SMALL, epochs=2, batch_size=4, patience=0,
+        out_dir=str(tmp_path), progress=False, norm_frames=8, threads=1,
+        train_frames_per_epoch=8, cache_crops=False,
+    )  # fmt: skip
+    seen: list[int] = []
+
+    class Recording(FakeContactDataset):
+        def __getitem__(self, i):
+            seen.append(int(i))
+            return super().__getitem__(i)
+
+    train(cfg, train_set=Recording(40, seed=1), val_set=None)
+    drawn = seen[-16:]  # the two epochs (normalization reads come first)
+    assert len(set(drawn[:8])) == 8 and len(set(drawn[8:])) == 8
+    assert set(drawn[:8]) != set(drawn[8:])
