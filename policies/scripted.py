@@ -84,6 +84,19 @@ class BookPolicyConfig:
     stall_lag:
         Without a contact signal, the book counts as resting on the row when the EE stays
         this far above its descending target, m (the proprioceptive fallback).
+    side_hint:
+        Use where the contacts are: when the book rests on the row with the middle of its
+        contacts' y range more than ``side_fraction`` of its half thickness to one side of
+        its centre, its bottom is supported on that side only (by the neighbour of the
+        gap, up to that book's edge), so the gap is on the other side: slide that way
+        instead of sweeping. Without contact points (blind) there is no hint and the
+        policy sweeps.
+    side_fraction:
+        See ``side_hint``.
+    side_memory:
+        Frames of contacts pooled for the side hint. A book resting on a neighbour's edge
+        rocks: MuJoCo reports the contacts at one end of the supported span or at the other
+        from frame to frame, so one frame alone can point either way.
     """
 
     hover: float = 0.02
@@ -97,6 +110,9 @@ class BookPolicyConfig:
     drop_margin: float = 0.008
     contact_band: float = 0.015
     stall_lag: float = 0.012
+    side_hint: bool = True
+    side_fraction: float = 0.1
+    side_memory: int = 3
 
 
 class BookInsertionPolicy:
@@ -157,6 +173,7 @@ class BookInsertionPolicy:
         self.sweep_center = 0.0
         self.sweep_dir = 1.0
         self.sweep_half = self.cfg.search_step
+        self._recent: list[np.ndarray] = []  # contact y minus bottom y, per recent frame
 
     def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
         delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
@@ -193,6 +210,16 @@ class BookInsertionPolicy:
             self.sweep_center = gap_y
             self.sweep_half = cfg.search_step
         if self.phase == "search":
+            quat = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_quat"]], float)
+            hint = (
+                self._gap_side(contacts, self._bottom_centre(ee, quat), top)
+                if cfg.side_hint
+                else 0.0
+            )
+            if hint:
+                # Restart the sweep from here, heading to the open side.
+                self.sweep_dir, self.sweep_center = hint, float(self.target[1])
+                self.sweep_half = cfg.search_step
             edge = self.sweep_center + self.sweep_dir * self.sweep_half
             if (edge - self.target[1]) * self.sweep_dir <= 0:
                 self.sweep_dir = -self.sweep_dir
@@ -210,8 +237,39 @@ class BookInsertionPolicy:
         goal = np.array([*comply, top - self.insert_depth - 0.01 + self.hang])
         return self._move_to(goal, np.array([0.005, 0.005, cfg.insert_speed]))
 
+    def _bottom_centre(self, ee: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """World centre of the book's bottom face from the EE pose (the book hangs along EE z).
+
+        Sliding on the row tilts the book, so its bottom is not straight below the EE.
+        """
+        w, x, y, z = quat / max(np.linalg.norm(quat), 1e-12)
+        ee_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        return ee + self.hang * ee_z
+
+    def _gap_side(self, contacts: np.ndarray, bottom: np.ndarray, top: float) -> float:
+        """+1 / -1: the y direction of the gap judged from one-sided contacts; 0: no hint.
+
+        ``bottom`` is the world centre of the book's bottom face. Pools the contacts of the
+        last ``side_memory`` frames (relative to the bottom centre of their frame)."""
+        on_top = contacts[np.abs(contacts[:, 2] - top) < self.cfg.contact_band]
+        self._recent = [*self._recent, on_top[:, 1] - float(bottom[1])][-self.cfg.side_memory :]
+        pooled = np.concatenate(self._recent)
+        if len(on_top) == 0 or len(pooled) == 0:
+            return 0.0
+        # The middle of the supported span, not the mean of the points: MuJoCo reports a
+        # varying number of points along it.
+        offset = 0.5 * float(pooled.min() + pooled.max())
+        if abs(offset) < self.cfg.side_fraction * self.book_size[1] / 2.0:
+            return 0.0
+        return -float(np.sign(offset))
+
     def __call__(self, obs: dict, info: dict) -> np.ndarray:
         return self.act(obs, self.contact_fn(obs, info))
+
+
+def no_contacts(obs: dict, info: dict) -> np.ndarray:
+    """The blind contact signal: never any contact point (proprioception only)."""
+    return np.zeros((0, 3))
 
 
 # ---------------------------------------------------------------------- tool pushing
@@ -388,17 +446,32 @@ def _main() -> None:
     parser.add_argument("--task", choices=("book", "push"), default="book")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument(
+        "--contact",
+        choices=("ground_truth", "none"),
+        default="ground_truth",
+        help="contact signal of the policy: simulated contacts, or none (proprioception only)",
+    )
+    parser.add_argument(
+        "--side-hint",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="book: slide toward the side without contacts (BookPolicyConfig.side_hint)",
+    )
     args = parser.parse_args()
+    contact_fn = ground_truth_contacts if args.contact == "ground_truth" else no_contacts
     if args.task == "book":
         from contact_gym.envs.book_insertion import BookInsertionEnv
 
         env = BookInsertionEnv(width=160, height=120)
-        policy = BookInsertionPolicy.for_env(env)
+        policy = BookInsertionPolicy.for_env(
+            env, contact_fn=contact_fn, config=BookPolicyConfig(side_hint=args.side_hint)
+        )
     else:
         from contact_gym.envs.tool_push import ToolPushEnv
 
         env = ToolPushEnv(width=160, height=120)
-        policy = ToolPushPolicy.for_env(env)
+        policy = ToolPushPolicy.for_env(env, contact_fn=contact_fn)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     t0 = time.time()
     results = evaluate(env, policy, seeds)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import mujoco
@@ -14,6 +15,7 @@ from contact_gym.envs.book_insertion import (
     ROW_BOOK_PREFIX,
     BookInsertionConfig,
     BookInsertionEnv,
+    default_env_config,
 )
 from contact_gym.envs.contact_panda import PROPRIO_SLICES, EnvConfig
 from contact_gym.envs.tool_push import ToolPushConfig, ToolPushEnv
@@ -78,7 +80,7 @@ def test_book_spaces_and_info(book_env):
     # The start IK is seeded with a gripper-down posture: the EE starts where sampled.
     assert np.linalg.norm(_ee(obs) - book_env.params.start_pos) < 0.005
     assert info["book_bottom"][2] > info["row_top"] + book_env.task_cfg.start_clearance[0] - 0.005
-    assert book_env.episode_frames == 100
+    assert book_env.episode_frames == 50
     with pytest.raises(ValueError):
         BookInsertionEnv(**SMALL, env_config=EnvConfig(action_mode="tick"))
     with pytest.raises(ValueError):
@@ -178,7 +180,11 @@ def test_book_reward_increases_towards_gap_and_success(book_env):
 
 def test_book_scripted_policy_tight_clearance():
     """The contact-guided policy finds and fills a 3 mm-clearance gap from a noisy estimate."""
-    env = BookInsertionEnv(**SMALL, task_config=BookInsertionConfig(clearance_range=(0.003, 0.003)))
+    env = BookInsertionEnv(
+        **SMALL,
+        task_config=BookInsertionConfig(clearance_range=(0.003, 0.003)),
+        env_config=dataclasses.replace(default_env_config(), episode_seconds=10.0),
+    )
     policy = BookInsertionPolicy.for_env(env)
     for seed in (9, 31):
         r = run_episode(env, policy, seed)
@@ -273,3 +279,28 @@ def test_contacts_from_heatmap_back_projects_to_world():
     assert back.shape == (1, 3)
     # Exact up to the pixel rounding (a pixel is ~5 mm at this distance and image size).
     assert np.linalg.norm(back[0] - point) < 0.01
+
+
+def test_book_policy_reads_the_gap_side_from_contacts():
+    """Contacts on one side of the book's bottom point away from the gap; on both: no hint.
+    A rocking book shows one end of its supported span per frame: frames are pooled."""
+    policy = BookInsertionPolicy()
+    bottom, top, half = np.array([0.55, 0.0, 0.17]), 0.17, 0.015
+
+    def side(*frames):
+        policy.reset()
+        return [policy._gap_side(np.asarray(f, float).reshape(-1, 3), bottom, top) for f in frames][
+            -1
+        ]
+
+    right = [[0.50, 0.8 * half, top], [0.60, 0.8 * half, top]]
+    left = [[0.50, -0.8 * half, top]]
+    assert side(right) == -1.0 and side(left) == 1.0
+    assert side([[0.50, -half, top], [0.60, half, top]]) == 0.0  # both ends: no hint
+    assert side(np.zeros((0, 3))) == 0.0
+    assert side([[0.50, 0.8 * half, top + 0.05]]) == 0.0  # not on the row's top
+    # Supported from the book's -y corner to a neighbour's edge at +0.4 half thickness:
+    # alone, the edge contact would point to -y; pooled with the corner it points to +y.
+    corner, edge = [[0.5, -half, top]], [[0.5, 0.4 * half, top]]
+    assert side(edge) == -1.0
+    assert side(corner, edge) == 1.0
