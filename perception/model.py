@@ -35,6 +35,7 @@ The model works under ``torch.autocast("cpu", dtype=torch.bfloat16)`` and with
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
@@ -813,6 +814,26 @@ class Im2ContactNet(nn.Module):
     ) -> torch.Tensor:
         """:func:`paste` with ``image_size`` defaulting to ``config.image_size``."""
         return paste(crop_logits, windows, image_size or self.config.image_size)
+
+    def fused_for_inference(self) -> Im2ContactNet:
+        """An eval-mode copy with every BatchNorm folded into the convolution before it.
+
+        Same outputs (to float rounding) with a third fewer layers to run, which matters for
+        batch-1 latency on a CPU. The copy cannot be trained (its BatchNorms are gone).
+        """
+        from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+        net = copy.deepcopy(self).eval()
+        for module in net.modules():
+            if not isinstance(module, nn.Sequential):
+                continue
+            layers = list(module)
+            for i in range(len(layers) - 1):
+                conv, bn = layers[i], layers[i + 1]
+                if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                    module[i] = fuse_conv_bn_eval(conv, bn)
+                    module[i + 1] = nn.Identity()
+        return net
 
     def extra_repr(self) -> str:
         return f"name={self.config.name!r}, config={self.config}"

@@ -406,3 +406,22 @@ def test_count_parameters():
     base = count_parameters(Im2ContactNet(ABLATIONS["U-Net Depth"]))
     full = count_parameters(Im2ContactNet(ABLATIONS["im2contact"]))
     assert 1_000_000 < base < full < 5_000_000
+
+
+def test_fused_for_inference_same_outputs() -> None:
+    cfg = ModelConfig(base_channels=4, depth=2, crop_size=(30, 40), obj_ref_size=(30, 40),
+                      image_size=(60, 80))  # fmt: skip
+    torch.manual_seed(0)
+    net = Im2ContactNet(cfg)
+    net.train()
+    for _ in range(3):  # non-trivial BatchNorm running statistics
+        net(torch.randn(4, 1, 60, 80), torch.rand(4, 2) * 60, torch.randn(4, 2, 60, 80),
+            torch.randn(4, 1, 30, 40))  # fmt: skip
+    net.eval()
+    fused = net.fused_for_inference()
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())  # original intact
+    args = (torch.randn(2, 1, 60, 80), torch.rand(2, 2) * 60, torch.randn(2, 2, 60, 80),
+            torch.randn(2, 1, 30, 40))  # fmt: skip
+    with torch.no_grad():
+        torch.testing.assert_close(fused(*args), net(*args), rtol=1e-4, atol=1e-4)
