@@ -1021,7 +1021,7 @@ class ContactFrameDataset(torch.utils.data.Dataset):
         self,
         root: str | os.PathLike,
         episodes: Sequence[int] | None = None,
-        heatmap_sigma: float = 2.0,
+        heatmap_sigma: float = 1.25,
         load_flow: bool = True,
         load_obj_ref: bool = True,
         verify: bool = True,

@@ -67,12 +67,17 @@ threshold 0.01), while staying finite, so that ``BCEWithLogits`` on the full fra
 (``-inf`` would give ``nan`` there) and the value is exact in bfloat16 and float16.
 """
 
-HEAD_BIAS_INIT: float = math.log(0.01 / 0.99)
-"""Initial bias of the output 1x1 convolution: a prior contact probability of 0.01.
+HEAD_PRIOR: float = 0.001
+"""Initial output probability of every pixel.
 
 Contact maps are sparse; starting at a low prior (as in RetinaNet) avoids a large initial loss
-dominated by the background pixels.
+dominated by the background pixels. It is about the mean training target per pixel, and a
+decade below the paper's NMS threshold of 0.01: a prior at the threshold makes the noise of a
+barely trained map a storm of false peaks.
 """
+
+HEAD_BIAS_INIT: float = math.log(HEAD_PRIOR / (1.0 - HEAD_PRIOR))
+"""Initial bias of the output 1x1 convolution (the logit of :data:`HEAD_PRIOR`)."""
 
 _COMPONENTS = ("crop", "obj-ref", "flow")
 _BASELINE_NAME = "U-Net Depth"
@@ -568,10 +573,10 @@ class Im2ContactNet(nn.Module):
             self.gate = nn.Sequential(
                 nn.Linear(2 * widths[-1], 64), nn.ReLU(inplace=True), nn.Linear(64, 1)
             )
-            # Start at p(contact) ~ 0.5 and p(pixel | contact) at twice the plain prior, so
-            # the initial output equals the ungated model's.
+            # Start at p(contact) = 0.5 and p(pixel | contact) at twice the prior, so the
+            # initial output equals the ungated model's.
             nn.init.zeros_(self.gate[2].bias)
-            nn.init.constant_(self.head.bias, math.log(0.02 / 0.98))
+            nn.init.constant_(self.head.bias, math.log(2 * HEAD_PRIOR / (1 - 2 * HEAD_PRIOR)))
         else:
             self.gate = None
 

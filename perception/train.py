@@ -119,7 +119,11 @@ class TrainConfig:
         Clip the global gradient norm to this (None: no clipping).
     heatmap_sigma : float
         Gaussian blur (pixels) of the binary contact map that gives the training target
-        (passed to the dataset).
+        (passed to the dataset). Keep it below ~1.6 px with the paper's NMS (threshold 0.01,
+        radius 5 px): a peak-1 Gaussian stays above 0.01 out to ``3.03 * sigma``, and beyond
+        the 5 px radius its tail becomes extra peaks, so even a network that reproduced a
+        sigma = 2 target exactly would score precision 0.17, F1 0.29 on held-out frames
+        (1.25 px: F1 1.0; measured in ``tests/test_train.py``).
     pos_weight : float
         ``pos_weight`` of ``BCEWithLogits``: weight of the positive (contact) part of each
         pixel's loss; 1.0 is plain BCE as in the paper, > 1 counters the sparsity of contacts.
@@ -187,7 +191,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     lr_schedule: str = "cosine"
     grad_clip: float | None = 5.0
-    heatmap_sigma: float = 2.0
+    heatmap_sigma: float = 1.25
     pos_weight: float = 1.0
     patience: int = 5
     min_delta: float = 0.0

@@ -458,3 +458,33 @@ def test_frames_per_epoch_redraws(tmp_path) -> None:
     drawn = seen[-16:]  # the two epochs (normalization reads come first)
     assert len(set(drawn[:8])) == 8 and len(set(drawn[8:])) == 8
     assert set(drawn[:8]) != set(drawn[8:])
+
+
+def test_default_target_survives_the_papers_nms() -> None:
+    """A network that reproduced the default training target exactly must score F1 ~1 under
+    the paper's NMS and matching; a sigma-2 target would not (its tail past the 5 px NMS
+    radius becomes extra peaks)."""
+    from contact_gym.contacts import heatmap
+    from perception.metrics import ContactMetrics
+
+    rng = np.random.default_rng(0)
+    frames = []
+    for _ in range(150):
+        pts: list[tuple[int, int]] = []
+        while len(pts) < int(rng.integers(0, 4)):
+            u, v = int(rng.integers(5, W - 5)), int(rng.integers(5, H - 5))
+            if all((u - a) ** 2 + (v - b) ** 2 >= 100 for a, b in pts):
+                pts.append((u, v))
+        binary = np.zeros((H, W), np.uint8)
+        for u, v in pts:
+            binary[v, u] = 1
+        frames.append((binary, np.asarray(pts, float).reshape(-1, 2)))
+
+    def f1(sigma: float) -> float:
+        m = ContactMetrics()
+        for binary, gt in frames:
+            m.update(heatmap(binary, sigma), gt)
+        return m.compute()["f1"]
+
+    assert f1(TrainConfig().heatmap_sigma) > 0.99
+    assert f1(2.0) < 0.5
