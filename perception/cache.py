@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 from perception.checkpoint import crop_obj_ref
 from perception.model import ModelConfig, crop_windows, gather_crops
 
-__all__ = ["CropCache"]
+__all__ = ["CropCache", "bytes_per_frame"]
 
 _KEEP = ("ee_uv", "gt_uv", "gt_count", "gt_visible", "episode", "frame")
 
@@ -146,3 +146,10 @@ class CropCache(Dataset):
         tensors = [self.depth_mm, self.target, self.window, *self.meta.values()]
         tensors += [t for t in (self.flow, self.obj_ref_index, self.obj_refs) if t is not None]
         return int(sum(t.numel() * t.element_size() for t in tensors))
+
+
+def bytes_per_frame(config: ModelConfig) -> int:
+    """Approximate memory a :class:`CropCache` holds per frame for ``config``, bytes."""
+    h, w = config.crop_size
+    per_pixel = 2 + 2 + (4 if config.flow else 0)  # depth mm, target f16, flow 2 x f16
+    return h * w * per_pixel + 8 * 2 + 32 * 2 * 4 + 64  # + window, gt pixels, the rest

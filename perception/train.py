@@ -590,6 +590,19 @@ def _load_datasets(
     return train_set, val_set, info
 
 
+def _cache_fits(train_set: Dataset, val_set: Dataset | None, mcfg: ModelConfig, ctx) -> bool:
+    """Whether a CropCache of both sets fits in half the RAM shared by this node's ranks."""
+    from perception.cache import bytes_per_frame
+
+    frames = len(train_set) + (len(val_set) if val_set is not None else 0)
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return True
+    local_ranks = int(os.environ.get("LOCAL_WORLD_SIZE", "1")) if ctx.enabled else 1
+    return frames * bytes_per_frame(mcfg) * local_ranks <= 0.5 * ram
+
+
 def _component_flags(model: Any, overrides: Mapping[str, Any]) -> dict[str, bool]:
     if isinstance(model, str):
         cfg = ModelConfig.from_name(model)
@@ -692,7 +705,14 @@ def _train(
     mcfg = resolve_model_config(cfg.model, image_size, cfg.model_overrides)
     norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
     num_workers = cfg.num_workers
-    if cfg.cache_crops and mcfg.crop:
+    if cfg.cache_crops and mcfg.crop and not _cache_fits(train_set, val_set, mcfg, ctx):
+        if main_rank:
+            log.warning(
+                "not caching crops: %d frames would take more than half of this machine's "
+                "memory per process (pass --no-cache-crops to silence this)",
+                len(train_set) + (len(val_set) if val_set is not None else 0),
+            )
+    elif cfg.cache_crops and mcfg.crop:
         from perception.cache import CropCache
 
         t0 = time.perf_counter()

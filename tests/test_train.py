@@ -488,3 +488,19 @@ def test_default_target_survives_the_papers_nms() -> None:
 
     assert f1(TrainConfig().heatmap_sigma) > 0.99
     assert f1(2.0) < 0.5
+
+
+def test_crop_cache_skipped_when_it_would_not_fit(monkeypatch) -> None:
+    import os
+
+    from perception import distributed as pdist
+    from perception.cache import bytes_per_frame
+    from perception.train import _cache_fits
+
+    cfg = small_cfg()
+    ds = FakeContactDataset(10)
+    ctx = pdist.DistContext(device=torch.device("cpu"))
+    assert _cache_fits(ds, ds, cfg, ctx)  # 20 tiny frames
+    need = 20 * bytes_per_frame(cfg)
+    monkeypatch.setattr(os, "sysconf", lambda name: 1 if name == "SC_PAGE_SIZE" else need)
+    assert not _cache_fits(ds, ds, cfg, ctx)  # would take all of the "RAM"
