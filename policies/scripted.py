@@ -90,7 +90,9 @@ class BookPolicyConfig:
         its centre, its bottom is supported on that side only (by the neighbour of the
         gap, up to that book's edge), so the gap is on the other side: slide that way
         instead of sweeping. Without contact points (blind) there is no hint and the
-        policy sweeps.
+        policy sweeps. Off by default: on BookInsertion with 2 cm estimate noise and 5 s
+        episodes it did not help (80 % vs 82 % without it over 100 seeds): MuJoCo reports
+        either end of the supported span, and sliding tilts the book.
     side_fraction:
         See ``side_hint``.
     side_memory:
@@ -110,7 +112,7 @@ class BookPolicyConfig:
     drop_margin: float = 0.008
     contact_band: float = 0.015
     stall_lag: float = 0.012
-    side_hint: bool = True
+    side_hint: bool = False
     side_fraction: float = 0.1
     side_memory: int = 3
 
@@ -455,7 +457,7 @@ def _main() -> None:
     parser.add_argument(
         "--side-hint",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=False,
         help="book: slide toward the side without contacts (BookPolicyConfig.side_hint)",
     )
     args = parser.parse_args()

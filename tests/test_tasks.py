@@ -80,7 +80,7 @@ def test_book_spaces_and_info(book_env):
     # The start IK is seeded with a gripper-down posture: the EE starts where sampled.
     assert np.linalg.norm(_ee(obs) - book_env.params.start_pos) < 0.005
     assert info["book_bottom"][2] > info["row_top"] + book_env.task_cfg.start_clearance[0] - 0.005
-    assert book_env.episode_frames == 50
+    assert book_env.episode_frames == 100
     with pytest.raises(ValueError):
         BookInsertionEnv(**SMALL, env_config=EnvConfig(action_mode="tick"))
     with pytest.raises(ValueError):

@@ -16,12 +16,8 @@ Observation
 -----------
 The base ContactPanda keys plus ``obs["task"]`` (4,) float32, fixed over an episode:
 ``[gap_x, gap_y, gap_width, row_top_z]`` as a perception system would estimate them, with
-Gaussian noise (``gap_y`` with ``gap_y_noise_std``, 2 cm by default, so the gap must be
-found by contact). The noise is about the book's thickness (3 cm), so the book usually lands
-partly on a neighbour of the gap: then only one side of its bottom touches, and *where* the
-contacts are says which way the gap is, while proprioception only says that the book
-stopped. Episodes are short (5 s) so that a blind back-and-forth search often runs out of
-time.
+Gaussian noise (``gap_y`` with ``gap_y_noise_std``, 1.5 cm by default, so the gap must be
+found by contact).
 
 Success, reward, termination
 ----------------------------
@@ -36,7 +32,7 @@ The dense reward is
 
 with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the top) and
 ``F`` the summed normal force of the held book's contacts. Episodes truncate after
-``episode_seconds`` (5 s = 50 steps at 10 Hz by default).
+``episode_seconds`` (10 s = 100 steps at 10 Hz by default).
 
 Action
 ------
@@ -61,9 +57,9 @@ ROW_BOOK_PREFIX = "shelf_book_"
 
 
 def default_env_config() -> EnvConfig:
-    """Timing of BookInsertion-v0: 10 Hz, 5 s episodes, target box around the shelf."""
+    """Timing of BookInsertion-v0: 10 Hz, 10 s episodes, target box around the shelf."""
     return EnvConfig(
-        episode_seconds=5.0,
+        episode_seconds=10.0,
         action_mode="frame",
         target_low=(0.25, -0.45, 0.05),
         target_high=(0.85, 0.45, 0.8),
@@ -137,7 +133,7 @@ class BookInsertionConfig:
     start_y_offset: tuple[float, float] = (-0.08, 0.08)
     start_x_offset: tuple[float, float] = (-0.01, 0.01)
     gap_x_noise_std: float = 0.005
-    gap_y_noise_std: float = 0.02
+    gap_y_noise_std: float = 0.015
     gap_width_noise_std: float = 0.002
     top_noise_std: float = 0.0
     insert_depth: float = 0.08
@@ -193,7 +189,7 @@ class BookInsertionEnv(FrameTaskEnv):
     task_config:
         :class:`BookInsertionConfig`.
     env_config:
-        Defaults to :func:`default_env_config` (5 s episodes); must use ``action_mode="frame"``.
+        Defaults to :func:`default_env_config` (10 s episodes); must use ``action_mode="frame"``.
     impedance_config:
         Defaults to the base gains with ``stiffness_rot=task.DEFAULT_STIFFNESS_ROT``.
     max_frame_displacement:
