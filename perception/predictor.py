@@ -49,7 +49,7 @@ from perception.checkpoint import (
 )
 from perception.flow import FlowSource, make_flow
 from perception.metrics import MetricsConfig, nms
-from perception.model import Im2ContactNet
+from perception.model import Im2ContactNet, crop_window
 
 __all__ = ["Im2Contact", "Contacts", "contacts_from_prob", "default_weights_path"]
 
@@ -175,6 +175,12 @@ class Im2Contact:
         The checkpoint's training information (kept as ``self.train_info``).
     fuse : bool
         Fold BatchNorm into the convolutions (see ``model``).
+    flow_margin : int or None
+        Crop models read flow only inside the crop window, so flow from ``prev_depth`` is
+        computed on the window grown by this many pixels on each side (DIS on 138 x 158
+        instead of 240 x 320: ~2 ms less per frame here); elsewhere the flow is zero. The
+        margin gives DIS the context it has on full frames (training data): on 900 held-out
+        frames the F1 of the shipped model is the same (see the README). None: full frames.
     """
 
     def __init__(
@@ -190,6 +196,7 @@ class Im2Contact:
         train_info: dict[str, Any] | None = None,
         obj_ref_cache_size: int = 16,
         fuse: bool = True,
+        flow_margin: int | None = 24,
     ) -> None:
         if threads:
             torch.set_num_threads(int(threads))
@@ -208,6 +215,9 @@ class Im2Contact:
         self._flow: FlowSource | None = None if isinstance(flow_source, str) else flow_source
         self._cache: OrderedDict[bytes, torch.Tensor] = OrderedDict()
         self._cache_size = int(obj_ref_cache_size)
+        if flow_margin is not None and int(flow_margin) < 0:
+            raise ValueError(f"flow_margin must be None or >= 0, got {flow_margin}")
+        self.flow_margin = None if flow_margin is None else int(flow_margin)
 
     # ----------------------------------------------------------------------- construction
 
@@ -221,10 +231,13 @@ class Im2Contact:
         bf16: bool = False,
         flow_source: str | FlowSource | None = None,
         metrics_config: MetricsConfig | None = None,
+        **kwargs: Any,
     ) -> Im2Contact:
         """Load a checkpoint (:func:`perception.checkpoint.load_checkpoint`).
 
-        ``path=None`` loads the shipped ``perception/weights/im2contact_small.pt``.
+        ``path=None`` loads the shipped ``perception/weights/im2contact_small.pt``. Other
+        keyword arguments (``fuse``, ``flow_margin``, ``obj_ref_cache_size``) go to the
+        constructor.
 
         Raises
         ------
@@ -256,6 +269,7 @@ class Im2Contact:
             flow_source=flow_source,
             metrics_config=metrics_config,
             train_info=ckpt.train_info,
+            **kwargs,
         )
 
     # -------------------------------------------------------------------------- properties
@@ -371,7 +385,9 @@ class Im2Contact:
         self._finite("flow", out)
         return out.astype(np.float32, copy=False)
 
-    def _flow_from_prev(self, prev: np.ndarray, curr: np.ndarray) -> np.ndarray:
+    def _flow_from_prev(
+        self, prev: np.ndarray, curr: np.ndarray, uv: np.ndarray | None = None
+    ) -> np.ndarray:
         if self._flow is None:
             kw = {}
             preset = self.train_info.get("flow_preset")
@@ -383,8 +399,23 @@ class Im2Contact:
                 f"the flow source {self._flow!r} works on {self._flow.input_kind} images; pass "
                 "flow= computed from them instead of prev_depth="
             )
-        flows = [self._flow(p, c) for p, c in zip(prev, curr, strict=True)]  # (H, W, 2) each
-        return np.stack([np.moveaxis(f, 2, 0) for f in flows]).astype(np.float32)
+        cfg = self.model.config
+        if uv is None or self.flow_margin is None or not cfg.crop:
+            flows = [self._flow(p, c) for p, c in zip(prev, curr, strict=True)]  # (H, W, 2)
+            return np.stack([np.moveaxis(f, 2, 0) for f in flows]).astype(np.float32)
+        H, W = prev.shape[1:]
+        h, w = cfg.crop_size
+        m = self.flow_margin
+        out = np.zeros((prev.shape[0], 2, H, W), np.float32)
+        for i, (p, c) in enumerate(zip(prev, curr, strict=True)):
+            top, left = crop_window(uv[i], (H, W), cfg.crop_size)
+            r0, r1 = max(top - m, 0), min(top + h + m, H)
+            c0, c1 = max(left - m, 0), min(left + w + m, W)
+            f = self._flow(
+                np.ascontiguousarray(p[r0:r1, c0:c1]), np.ascontiguousarray(c[r0:r1, c0:c1])
+            )
+            out[i, :, r0:r1, c0:c1] = np.moveaxis(f, 2, 0)
+        return out
 
     # -------------------------------------------------------------------------- obj_ref
 
@@ -506,7 +537,7 @@ class Im2Contact:
                 fl = self._flow_array(flow, B, batched)
             elif prev_depth is not None:
                 prev, _ = self._image("prev_depth", prev_depth, batched, depth_like=True)
-                fl = self._flow_from_prev(prev, d)
+                fl = self._flow_from_prev(prev, d, uv.numpy() if uv is not None else None)
             else:
                 raise ValueError(
                     f"the {cfg.name!r} model needs optical flow: pass flow= or prev_depth= "

@@ -241,3 +241,28 @@ def test_bf16_close_to_float32(setup):
     p16 = Im2Contact.from_pretrained(path, bf16=True).predict(depth, ee, **kw)
     assert p16.dtype == np.float32
     assert np.max(np.abs(p16 - p32)) < 0.05
+
+
+def test_flow_from_prev_computed_around_the_crop_only(setup):
+    """Flow from prev_depth is computed on the crop window plus a margin: inside the crop it
+    matches full-frame flow of a moving pattern, outside the grown window it is zero."""
+    model, path, _ = setup
+    rng = np.random.default_rng(3)
+    base = (1.0 + 0.2 * rng.random((H + 8, W + 8))).astype(np.float32)
+    import cv2
+
+    base = cv2.GaussianBlur(base, (0, 0), 2.0)
+    prev, curr = base[4 : 4 + H, 4 : 4 + W], base[4 : 4 + H, 2 : 2 + W]  # 2 px shift in u
+    uv = np.array([[40.0, 30.0]], np.float32)
+    windowed = Im2Contact.from_pretrained(path, flow_margin=4)
+    full = Im2Contact.from_pretrained(path, flow_margin=None)
+    fw = windowed._flow_from_prev(prev[None], curr[None], uv)
+    ff = full._flow_from_prev(prev[None], curr[None], uv)
+    top, left = 15, 20  # crop window of (30, 40) around (40, 30)
+    inner = (slice(None), slice(None), slice(top, top + 30), slice(left, left + 40))
+    assert np.abs(fw[inner] - ff[inner]).mean() < 0.25
+    assert np.abs(fw[inner][:, 0].mean() - ff[inner][:, 0].mean()) < 0.25
+    assert not fw[:, :, : top - 4].any() and not fw[:, :, top + 34 :].any()
+    assert ff[:, :, : top - 4].any()
+    with pytest.raises(ValueError, match="flow_margin"):
+        Im2Contact.from_pretrained(path, flow_margin=-1)
