@@ -255,7 +255,7 @@ class Im2Contact:
                     raise FileNotFoundError(
                         f"the shipped im2contact weights are missing ({p}); create them with "
                         "`python -m perception.pretrain` (generates a small dataset and trains "
-                        "the model, ~30 min on a CPU), or pass the path of a checkpoint"
+                        "the model, ~45 min on a 2-core CPU), or pass the path of a checkpoint"
                     )
             else:
                 p = Path(path)

@@ -2,9 +2,9 @@
 
 Usage::
 
-    python -m perception.pretrain                      # defaults: ~20-30 min on a 2-core CPU
-    python -m perception.pretrain --data data/im2contact_small --episodes 40 --epochs 8 \\
-        --model im2contact --out perception/weights/im2contact_small.pt
+    python -m perception.pretrain                      # defaults: ~45 min on a 2-core CPU
+    python -m perception.pretrain --data data/im2contact_small --episodes 80 --epochs 6 \\
+        --model im2contact --out runs/small.pt             # a quicker, weaker model
 
 Steps:
 
@@ -17,13 +17,14 @@ Steps:
    default) and the training metrics next to it (same name, ``.json``); TensorBoard logs go to
    ``--log-dir`` (default ``runs/pretrain/tb``).
 
-The defaults (40 episodes x 100 frames at 320 x 240, ``base_channels=16``, at most 8 epochs,
-early stopping after 3 epochs without a better validation F1) are sized for about 20-30 minutes
-on an otherwise idle 2-core CPU: ~2-4 min of generation (17-35 frames/s with 2 workers), then
-~2.5 min per epoch (~40 ms per training frame in float32 including data loading; bfloat16
-autocast, on by default where the CPU supports it natively, is ~1.5x faster). A busy machine is
-proportionally slower; ``--episodes``/``--epochs``/``--max-train-frames`` trade time for
-accuracy.
+The defaults are the recipe of the shipped weights: 300 episodes x 150 frames at 320 x 240,
+im2contact with ``base_channels=8``, a 1.25 px target blur, 10 epochs of 8,000 frames drawn
+anew each epoch, validation on 1,500 held-out frames, early stopping after 4 epochs without a
+better F1. On the 2-core CPU here: ~13 min of generation (56 frames/s with 2 workers), ~5 min
+to read the crops into memory once, then ~2.5 min per epoch (bfloat16 autocast, on by default
+where the CPU supports it natively). The shipped file was trained with ``--threads 1`` next
+to another run; other thread counts give slightly different weights. ``--episodes`` /
+``--epochs`` / ``--train-frames-per-epoch`` trade time for accuracy.
 """
 
 from __future__ import annotations
@@ -53,11 +54,14 @@ __all__ = ["main", "ensure_data", "default_out", "bf16_supported"]
 log = logging.getLogger(__name__)
 
 DEFAULTS = TrainConfig(
-    epochs=8,
+    epochs=10,
     batch_size=16,
-    patience=3,
+    patience=4,
     val_fraction=0.1,
-    model_overrides={"base_channels": 16},
+    heatmap_sigma=1.25,
+    train_frames_per_epoch=8000,
+    max_val_frames=1500,
+    model_overrides={"base_channels": 8},
 )
 
 
@@ -142,8 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Generate data (if missing) and train the shipped small im2contact model.",
     )
     p.add_argument("--data", default="data/im2contact_small", help="dataset folder")
-    p.add_argument("--episodes", type=int, default=40, help="episodes to generate")
-    p.add_argument("--frames-per-episode", type=int, default=100)
+    p.add_argument("--episodes", type=int, default=300, help="episodes to generate")
+    p.add_argument(
+        "--frames-per-episode", type=int, default=None, help="default: whole episodes (150)"
+    )
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument(
