@@ -1035,6 +1035,23 @@ def config_from_args(args: argparse.Namespace, **extra: Any) -> TrainConfig:
     )
 
 
+def parse_episodes(spec: str) -> list[int]:
+    """``"0-39"`` / ``"0-9,20-29,45"`` -> sorted episode ids (ranges include both ends)."""
+    ids: set[int] = set()
+    try:
+        for part in spec.split(","):
+            lo, _, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if a < 0 or b < a:
+                raise ValueError
+            ids.update(range(a, b + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"bad episode list {spec!r}: use ids and ranges like '0-39' or '0-9,20-29'"
+        ) from None
+    return sorted(ids)
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(
         prog="python -m perception.train", description=__doc__.split("\n")[0]
@@ -1050,6 +1067,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="cpu, cuda or auto (default: cuda if available); under torchrun cuda means "
         "cuda:LOCAL_RANK and the nccl backend, cpu the gloo backend",
     )
+    p.add_argument(
+        "--episodes",
+        type=parse_episodes,
+        default=None,
+        metavar="SPEC",
+        help="use only these episodes (train + validation), e.g. '0-39' or '0-9,20-29' "
+        "(default: all)",
+    )
     p.add_argument("--dump-weights", default=None, help=argparse.SUPPRESS)  # tests: rank{r}.pt
     add_train_arguments(p)
     args = p.parse_args(argv)
@@ -1061,6 +1086,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         out_dir=args.out_dir,
         log_dir=args.log_dir,
         seed=args.seed,
+        episodes=args.episodes,
     )
     result = train(cfg, device=args.device, dump_weights=args.dump_weights)
     if int(os.environ.get("RANK", "0")) == 0:

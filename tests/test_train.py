@@ -504,3 +504,15 @@ def test_crop_cache_skipped_when_it_would_not_fit(monkeypatch) -> None:
     need = 20 * bytes_per_frame(cfg)
     monkeypatch.setattr(os, "sysconf", lambda name: 1 if name == "SC_PAGE_SIZE" else need)
     assert not _cache_fits(ds, ds, cfg, ctx)  # would take all of the "RAM"
+
+
+def test_parse_episodes() -> None:
+    import argparse
+
+    from perception.train import parse_episodes
+
+    assert parse_episodes("0-3") == [0, 1, 2, 3]
+    assert parse_episodes("5, 0-1,3") == [0, 1, 3, 5]
+    for bad in ("", "a-b", "3-1", "-2"):
+        with pytest.raises(argparse.ArgumentTypeError, match="bad episode list"):
+            parse_episodes(bad)
