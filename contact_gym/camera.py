@@ -276,12 +276,16 @@ class SceneRenderer:
         (and the empty background) are set to 0.
         """
         self._gl.make_current()
-        # A depth-only pass draws with flat id colours: no lighting or textures, which is
-        # what makes it cheap on a CPU rasterizer.
-        self._draw(data, camera_id, groups, segment=not rgb)
-        mujoco.mjr_readPixels(
-            self._rgb if rgb else None, self._depth if depth else None, self._rect, self._context
-        )
+        if rgb:
+            self._draw(data, camera_id, groups, segment=False)
+            mujoco.mjr_readPixels(self._rgb, None, self._rect, self._context)
+        if depth:
+            # Depth always comes from a pass with flat id colours: no lighting or textures
+            # (cheap on a CPU rasterizer), and the colour pass's depth differs from it by
+            # ~1 % (and misses transparent geoms), which would make depth depend on whether
+            # RGB was asked for.
+            self._draw(data, camera_id, groups, segment=True)
+            mujoco.mjr_readPixels(None, self._depth, self._rect, self._context)
         out_rgb = np.flipud(self._rgb).copy() if rgb else None
         out_depth = None
         if depth:

@@ -161,6 +161,10 @@ def load_panda_spec(cfg: RobotConfig | None = None) -> mujoco.MjSpec:
         if geom.contype or geom.conaffinity:
             # The asset's fingers have conaffinity 0; all robot geoms collide alike here.
             geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+        if geom.rgba[3] < 1.0:
+            # The asset's collision meshes have alpha 0.4: RGB images would show a
+            # see-through robot that the depth image (and a real camera) sees as solid.
+            geom.rgba[3] = 1.0
 
     for i, name in enumerate(ARM_JOINTS):
         joint = spec.joint(name)

@@ -270,3 +270,16 @@ def test_held_object_never_collides_with_robot_by_construction(small_env):
                 m.geom_contype[held] & m.geom_conaffinity[g]
             )
             assert not collides, mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+
+
+def test_depth_does_not_depend_on_rendering_rgb():
+    """The same state gives the same depth image whether RGB is rendered with it or not
+    (transparent geoms would be skipped by the colour pass's depth writes)."""
+    with_rgb = ContactPandaEnv(**SMALL, obs_keys=("depth", "rgb", "proprio", "ee_pixel"))
+    depth_only = ContactPandaEnv(**SMALL)
+    a, _ = with_rgb.reset(seed=4)
+    b, _ = depth_only.reset(seed=4)
+    assert np.array_equal(a["proprio"], b["proprio"])
+    np.testing.assert_allclose(a["depth"], b["depth"], atol=1e-4)
+    with_rgb.close()
+    depth_only.close()
