@@ -288,14 +288,17 @@ def resolve_model_config(
 
 def split_ids(ids: Sequence[int], fraction: float, seed: int) -> tuple[list[int], list[int]]:
     """Deterministic split of episode ids into ``(rest, held_out)`` with ``round(fraction * n)``
-    held out (at least 1 when ``fraction > 0`` and ``n > 1``)."""
+    held out (at least 1 when ``fraction > 0`` and ``n > 1``, at most ``n - 1``).
+
+    The same per-episode hash ranking as :func:`perception.data.split_episodes`, so that a
+    dataset of exactly these episodes is split the same way with or without ``episodes=``.
+    """
+    from perception.data import split_episodes
+
     ids = sorted(int(i) for i in ids)
-    n_out = int(round(fraction * len(ids)))
-    if fraction > 0 and len(ids) > 1:
-        n_out = min(max(n_out, 1), len(ids) - 1)
-    perm = np.random.default_rng(seed).permutation(len(ids))
-    out = sorted(ids[i] for i in perm[:n_out])
-    rest = sorted(ids[i] for i in perm[n_out:])
+    rest, out = split_episodes(ids, fraction, seed)
+    if not rest and len(out) > 1:  # keep one episode to train on
+        rest, out = out[-1:], out[:-1]
     return rest, out
 
 

@@ -516,3 +516,11 @@ def test_parse_episodes() -> None:
     for bad in ("", "a-b", "3-1", "-2"):
         with pytest.raises(argparse.ArgumentTypeError, match="bad episode list"):
             parse_episodes(bad)
+
+
+def test_split_ids_matches_the_dataset_split() -> None:
+    from perception.data import split_episodes
+
+    assert split_ids(range(40), 0.2, seed=0) == split_episodes(list(range(40)), 0.2, seed=0)
+    rest, held = split_ids(range(2), 0.9, seed=0)
+    assert len(rest) == 1 and len(held) == 1
