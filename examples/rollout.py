@@ -2,9 +2,13 @@
 
 Writes ``rollout.mp4`` (the camera view, 10 fps) and ``contact_sheet.png`` (a grid of frames)
 to ``--out``. Visible contacts are filled green dots; occluded ones (hidden from the camera
-by something nearer) are hollow red circles; the EE pixel is a small cyan cross.
+by something nearer) are hollow red circles; the EE pixel is a small cyan cross. With
+``--predict`` the shipped im2contact model runs on every frame too: its NMS peaks are yellow
+rings (the robot is then drawn with its collision meshes, the geometry the model was trained
+on).
 
     python examples/rollout.py --seed 0 --out outputs/rollout
+    python examples/rollout.py --predict
 """
 
 from __future__ import annotations
@@ -23,6 +27,15 @@ from policies.exploration import OUExplorationPolicy
 
 VISIBLE = (40, 220, 40)
 OCCLUDED = (230, 40, 40)
+PREDICTED = (250, 220, 30)
+
+
+def draw_predictions(img: np.ndarray, uv: np.ndarray, scale: int) -> np.ndarray:
+    """Draw predicted contact peaks ``uv`` (N, 2) as rings on an upscaled image, in place."""
+    for u, v in np.asarray(uv).reshape(-1, 2):
+        centre = (int(round((u + 0.5) * scale)), int(round((v + 0.5) * scale)))
+        cv2.circle(img, centre, 4 * scale, PREDICTED, max(1, scale // 2), cv2.LINE_AA)
+    return img
 
 
 def draw_contacts(rgb: np.ndarray, info: dict, scale: int) -> np.ndarray:
@@ -66,22 +79,38 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/rollout"))
     parser.add_argument("--scale", type=int, default=2, help="upscaling of the 320x240 view")
     parser.add_argument("--tiles", type=int, default=12, help="frames in the contact sheet")
+    parser.add_argument(
+        "--predict", action="store_true", help="also draw the shipped im2contact model's peaks"
+    )
     args = parser.parse_args(argv)
 
     env = ContactPandaEnv(
         obs_keys=("depth", "rgb", "proprio", "ee_pixel"),
-        camera_config=CameraConfig(geometry="visual"),
+        camera_config=CameraConfig(geometry="collision" if args.predict else "visual"),
         env_config=EnvConfig(action_mode="tick"),
     )
     policy = OUExplorationPolicy(seed=args.seed)
     obs, info = env.reset(seed=args.seed)
     policy.reset(obs["proprio"][14:17])
+    model = None
+    if args.predict:
+        from perception.predictor import Im2Contact
+
+        model = Im2Contact.from_pretrained()
+        ref, ref_uv = env.render_object_reference(), info["ee_pixel"]
+        prev = obs["depth"]
 
     args.out.mkdir(parents=True, exist_ok=True)
     drawn, n_contacts = [], []
     for _ in tqdm(range(args.frames), desc="rollout", unit="frame"):
         obs, _, _, truncated, info = env.step(policy.act(env))
         drawn.append(draw_contacts(obs["rgb"], info, args.scale))
+        if model is not None:
+            found = model.contacts(
+                obs["depth"], obs["ee_pixel"], prev_depth=prev, obj_ref=ref, obj_ref_ee_uv=ref_uv
+            )
+            draw_predictions(drawn[-1], found.uv, args.scale)
+            prev = obs["depth"]
         n_contacts.append(int(info["contacts"].in_image.sum()))
         if truncated:
             break

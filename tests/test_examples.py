@@ -34,3 +34,11 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path):
         ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
     assert again["timesteps"] == 64
+
+
+def test_rollout_with_model_predictions(tmp_path):
+    rollout.main(
+        ["--frames", "4", "--tiles", "2", "--scale", "1", "--predict", "--out", str(tmp_path)]
+    )
+    assert (tmp_path / "rollout.mp4").stat().st_size > 0
+    assert cv2.imread(str(tmp_path / "contact_sheet.png")) is not None
