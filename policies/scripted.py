@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from contact_gym.camera import backproject
@@ -212,12 +213,10 @@ class BookInsertionPolicy:
             self.sweep_center = gap_y
             self.sweep_half = cfg.search_step
         if self.phase == "search":
-            quat = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_quat"]], float)
-            hint = (
-                self._gap_side(contacts, self._bottom_centre(ee, quat), top)
-                if cfg.side_hint
-                else 0.0
-            )
+            hint = 0.0
+            if cfg.side_hint:
+                quat = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_quat"]], float)
+                hint = self._gap_side(contacts, self._bottom_centre(ee, quat), top)
             if hint:
                 # Restart the sweep from here, heading to the open side.
                 self.sweep_dir, self.sweep_center = hint, float(self.target[1])
@@ -244,9 +243,9 @@ class BookInsertionPolicy:
 
         Sliding on the row tilts the book, so its bottom is not straight below the EE.
         """
-        w, x, y, z = quat / max(np.linalg.norm(quat), 1e-12)
-        ee_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
-        return ee + self.hang * ee_z
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat / max(np.linalg.norm(quat), 1e-12))
+        return ee + self.hang * rot.reshape(3, 3)[:, 2]
 
     def _gap_side(self, contacts: np.ndarray, bottom: np.ndarray, top: float) -> float:
         """+1 / -1: the y direction of the gap judged from one-sided contacts; 0: no hint.

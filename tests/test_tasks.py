@@ -304,3 +304,23 @@ def test_book_policy_reads_the_gap_side_from_contacts():
     corner, edge = [[0.5, -half, top]], [[0.5, 0.4 * half, top]]
     assert side(edge) == -1.0
     assert side(corner, edge) == 1.0
+
+
+def test_book_policy_bottom_centre_follows_the_ee_tilt():
+    policy = BookInsertionPolicy()
+    ee = np.array([0.5, 0.0, 0.4])
+    down = np.array([0.0, 1.0, 0.0, 0.0])  # gripper down: EE z = -world z
+    np.testing.assert_allclose(policy._bottom_centre(ee, down), ee - [0, 0, policy.hang])
+    # Tilted by 0.1 rad about world x: the bottom swings sideways in y.
+    half = 0.05
+    tilt = np.array([np.cos(half), np.sin(half), 0.0, 0.0])
+    q = np.array(
+        [  # tilt * down (Hamilton product, w x y z)
+            tilt[0] * down[0] - tilt[1] * down[1],
+            tilt[0] * down[1] + tilt[1] * down[0],
+            0.0,
+            0.0,
+        ]
+    )
+    bottom = policy._bottom_centre(ee, q)
+    assert abs(abs(bottom[1]) - policy.hang * np.sin(0.1)) < 1e-9
