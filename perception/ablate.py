@@ -155,7 +155,13 @@ def _test_sets(
         f"sim+{noise_preset}": NoisyDepthDataset(sim, DepthNoise(noise_preset), seed),
     }
     if shifted:
-        sets["shifted"] = ContactFrameDataset(shifted, **{**kw, "verify": True})
+        # The stand-in for real data combines all three shifts: the set's own rollouts bring
+        # the camera pose and object sizes, the noise model brings the sensor.
+        shifted_set = ContactFrameDataset(shifted, **{**kw, "verify": True})
+        sets["shifted"] = shifted_set
+        sets[f"shifted+{noise_preset}"] = NoisyDepthDataset(
+            shifted_set, DepthNoise(noise_preset), seed
+        )
     return sets
 
 
@@ -290,7 +296,8 @@ def _write_outputs(
         "(NMS 0.01 / 5 px / 15 peaks, Hungarian matching, 15 px).\n",
     ]
     for name in test_names:
-        title = titles.get(name, f"Held-out simulation + {name.split('+', 1)[-1]} depth noise")
+        base_name, _, noise = name.partition("+")
+        title = titles.get(name) or f"{titles[base_name]} + {noise} depth noise"
         md.append(markdown_table(summary[name], title))
     (out / "ablation.md").write_text("\n".join(md))
     return _json_safe(report)

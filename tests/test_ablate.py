@@ -1,0 +1,94 @@
+"""End-to-end test of perception.ablate on tiny generated datasets (one epoch per run)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception.ablate import aggregate, main, markdown_table
+from perception.generate import main as generate
+
+# 160 x 120 is the smallest image the default 90 x 110 crop fits in.
+TINY = ["--frames-per-episode", "25", "--width", "160", "--height", "120", "--no-progress"]
+SMALL = ["--base-channels", "4", "--epochs", "1", "--batch-size", "4", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("ablate")
+    data, shifted = root / "data", root / "shifted"
+    assert generate(["--episodes", "6", "--out", str(data), *TINY]) == 0
+    assert (
+        generate(
+            [
+                "--episodes", "2", "--seed", "500", "--out", str(shifted),
+                "--camera-offset", "0.03", "-0.02", "0.02", "--size-range", "0.3", "0.34",
+                *TINY,
+            ]
+        )  # fmt: skip
+        == 0
+    )
+    return data, shifted
+
+
+def test_aggregate_mean_and_standard_error() -> None:
+    a = aggregate([0.2, 0.4, 0.6])
+    assert a["n"] == 3 and a["mean"] == pytest.approx(0.4)
+    assert a["se"] == pytest.approx(np.std([0.2, 0.4, 0.6], ddof=1) / np.sqrt(3))
+    assert aggregate([0.5]) == {"mean": 0.5, "se": 0.0, "n": 1}
+    assert aggregate([float("nan"), None])["n"] == 0  # failed runs do not count
+
+
+def test_markdown_table_rows_in_order() -> None:
+    stats = {"recall": aggregate([0.5, 0.7]), "precision": aggregate([0.1, 0.3])}
+    stats |= {"f1": aggregate([0.2, 0.4]), "avg_tp_distance_px": aggregate([3.0, 5.0])}
+    md = markdown_table({"U-Net Depth": stats, "im2contact": stats}, "Held-out simulation")
+    lines = md.splitlines()
+    assert any("Held-out simulation" in x for x in lines)
+    rows = [x for x in lines if x.startswith("| U-Net") or x.startswith("| im2contact")]
+    assert [r.split("|")[1].strip() for r in rows] == ["U-Net Depth (n=2)", "im2contact (n=2)"]
+    assert "0.600 ± 0.100" in rows[0] and "4.00 ± 1.00" in rows[0]  # recall, distance
+
+
+def test_ablation_two_models_two_seeds_all_test_sets(datasets, tmp_path: Path) -> None:
+    data, shifted = datasets
+    out = tmp_path / "abl"
+    report = main(
+        [
+            "--data", str(data), "--shifted-data", str(shifted), "--seeds", "2",
+            "--models", "U-Net Depth", "im2contact", "--out", str(out),
+            "--test-fraction", "0.34", "--val-fraction", "0.3", *SMALL,
+        ]
+    )  # fmt: skip
+    saved = json.loads((out / "ablation.json").read_text())
+    assert saved["summary"] == json.loads(json.dumps(report["summary"]))
+    assert set(saved["summary"]) == {"sim", "sim+tof", "shifted", "shifted+tof"}
+    assert len(saved["runs"]) == 4
+    test_eps = set(saved["test_episodes"])
+    assert test_eps and test_eps <= set(range(6))
+    for run in saved["runs"]:
+        ckpt = Path(run["checkpoint"])
+        assert ckpt.is_file() and ckpt.is_relative_to(out)
+        metrics = json.loads((ckpt.parent / "metrics.json").read_text())
+        assert not test_eps & (set(metrics["train_episodes"]) | set(metrics["val_episodes"]))
+        for name, m in run["test"].items():
+            assert 0.0 <= m["precision"] <= 1.0 and 0.0 <= m["recall"] <= 1.0, name
+            assert m["frames"] == (25 * len(test_eps) if name.startswith("sim") else 50), name
+    # The data has contacts to find, so the metrics measured something.
+    assert all(r["test"]["sim"]["tp"] + r["test"]["sim"]["fn"] > 0 for r in saved["runs"])
+    for name in saved["summary"]:
+        for model in ("U-Net Depth", "im2contact"):
+            assert saved["summary"][name][model]["f1"]["n"] == 2
+    md = (out / "ablation.md").read_text()
+    for title in ("Held-out simulation", "Shifted test set", "+ tof depth noise"):
+        assert title in md
+    assert md.count("| im2contact") == 4
+
+
+def test_unknown_model_is_rejected(datasets, tmp_path: Path) -> None:
+    data, _ = datasets
+    with pytest.raises(ValueError, match="unknown models"):
+        main(["--data", str(data), "--models", "U-Net RGB", "--out", str(tmp_path), *SMALL])
