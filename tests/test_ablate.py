@@ -21,16 +21,8 @@ def datasets(tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("ablate")
     data, shifted = root / "data", root / "shifted"
     assert generate(["--episodes", "6", "--out", str(data), *TINY]) == 0
-    assert (
-        generate(
-            [
-                "--episodes", "2", "--seed", "500", "--out", str(shifted),
-                "--camera-offset", "0.03", "-0.02", "0.02", "--size-range", "0.3", "0.34",
-                *TINY,
-            ]
-        )  # fmt: skip
-        == 0
-    )
+    shift = ["--camera-offset", "0.03", "-0.02", "0.02", "--size-range", "0.3", "0.34"]
+    assert generate(["--episodes", "2", "--seed", "500", "--out", str(shifted), *shift, *TINY]) == 0
     return data, shifted
 
 
@@ -56,13 +48,10 @@ def test_markdown_table_rows_in_order() -> None:
 def test_ablation_two_models_two_seeds_all_test_sets(datasets, tmp_path: Path) -> None:
     data, shifted = datasets
     out = tmp_path / "abl"
-    report = main(
-        [
-            "--data", str(data), "--shifted-data", str(shifted), "--seeds", "2",
-            "--models", "U-Net Depth", "im2contact", "--out", str(out),
-            "--test-fraction", "0.34", "--val-fraction", "0.3", *SMALL,
-        ]
-    )  # fmt: skip
+    io = ["--data", str(data), "--shifted-data", str(shifted), "--out", str(out)]
+    runs = ["--seeds", "2", "--models", "U-Net Depth", "im2contact"]
+    splits = ["--test-fraction", "0.34", "--val-fraction", "0.3"]
+    report = main([*io, *runs, *splits, *SMALL])
     saved = json.loads((out / "ablation.json").read_text())
     assert saved["summary"] == json.loads(json.dumps(report["summary"]))
     assert set(saved["summary"]) == {"sim", "sim+tof", "shifted", "shifted+tof"}
