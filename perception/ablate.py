@@ -59,7 +59,14 @@ from perception.train import (  # noqa: E402
     write_json,
 )
 
-__all__ = ["NoisyDepthDataset", "aggregate", "markdown_table", "run_ablation", "main"]
+__all__ = [
+    "NoisyDepthDataset",
+    "aggregate",
+    "markdown_table",
+    "run_ablation",
+    "build_test_sets",
+    "main",
+]
 
 log = logging.getLogger(__name__)
 
@@ -111,8 +118,11 @@ def aggregate(values: Sequence[float]) -> dict[str, float | int]:
     return {"mean": float(v.mean()), "se": se, "n": int(v.size)}
 
 
-def markdown_table(summary: Mapping[str, Mapping[str, Mapping[str, Any]]], title: str) -> str:
-    """One Table-1 style markdown table: rows = models, columns = mean ± SE of the metrics."""
+def markdown_table(
+    summary: Mapping[str, Mapping[str, Mapping[str, Any]]], title: str, with_se: bool = True
+) -> str:
+    """One Table-1 style markdown table: rows = models, columns = mean ± SE of the metrics
+    (``with_se=False``: the means alone, e.g. for single runs)."""
     header = "| method | " + " | ".join(label for _, label in METRIC_COLUMNS) + " |"
     lines = [f"### {title}", "", header, "|" + "---|" * (len(METRIC_COLUMNS) + 1)]
     for model, metrics in summary.items():
@@ -121,15 +131,17 @@ def markdown_table(summary: Mapping[str, Mapping[str, Mapping[str, Any]]], title
             a = metrics.get(key, {})
             mean, se = a.get("mean", float("nan")), a.get("se", float("nan"))
             digits = 2 if key == "avg_tp_distance_px" else 3
-            cells.append(
-                "n/a" if not math.isfinite(mean) else f"{mean:.{digits}f} ± {se:.{digits}f}"
-            )
+            cell = "n/a" if not math.isfinite(mean) else f"{mean:.{digits}f}"
+            if with_se and math.isfinite(mean):
+                cell += f" ± {se:.{digits}f}"
+            cells.append(cell)
         n = max((m.get("n", 0) for m in metrics.values()), default=0)
-        lines.append(f"| {model} (n={n}) | " + " | ".join(cells) + " |")
+        label = f"{model} (n={n})" if with_se else model
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _test_sets(
+def build_test_sets(
     data: str,
     test_ids: Sequence[int],
     shifted: str | None,
@@ -140,16 +152,26 @@ def _test_sets(
     load_obj_ref: bool,
     heatmap_sigma: float,
 ) -> dict[str, Dataset]:
+    """The test sets by name: ``sim`` (episodes ``test_ids`` of ``data``), ``sim+<noise>``,
+    and with ``shifted`` also ``shifted`` and ``shifted+<noise>``.
+
+    ``max_test_frames`` caps each set at a seeded random subset of frames (the same for every
+    model). ``load_flow`` / ``load_obj_ref`` read only what the model uses.
+    """
     from contact_gym.noise import DepthNoise
     from perception.data import ContactFrameDataset
 
     kw = dict(
         heatmap_sigma=heatmap_sigma, load_flow=load_flow, load_obj_ref=load_obj_ref, verify=False
     )
-    sim: Dataset = ContactFrameDataset(data, episodes=list(test_ids), **kw)
-    if max_test_frames is not None and max_test_frames < len(sim):
-        idx = np.sort(np.random.default_rng(seed).choice(len(sim), max_test_frames, replace=False))
-        sim = Subset(sim, idx.tolist())
+
+    def subset(ds: Dataset) -> Dataset:
+        if max_test_frames is None or max_test_frames >= len(ds):
+            return ds
+        idx = np.random.default_rng(seed).choice(len(ds), max_test_frames, replace=False)
+        return Subset(ds, np.sort(idx).tolist())
+
+    sim = subset(ContactFrameDataset(data, episodes=list(test_ids), **kw))
     sets = {
         "sim": sim,
         f"sim+{noise_preset}": NoisyDepthDataset(sim, DepthNoise(noise_preset), seed),
@@ -157,7 +179,7 @@ def _test_sets(
     if shifted:
         # The stand-in for real data combines all three shifts: the set's own rollouts bring
         # the camera pose and object sizes, the noise model brings the sensor.
-        shifted_set = ContactFrameDataset(shifted, **{**kw, "verify": True})
+        shifted_set = subset(ContactFrameDataset(shifted, **{**kw, "verify": True}))
         sets["shifted"] = shifted_set
         sets[f"shifted+{noise_preset}"] = NoisyDepthDataset(
             shifted_set, DepthNoise(noise_preset), seed
@@ -198,7 +220,7 @@ def run_ablation(
     runs: list[dict[str, Any]] = []
     for model in models:
         mc: ModelConfig = ModelConfig.from_name(model)
-        sets = _test_sets(
+        sets = build_test_sets(
             data,
             test_ids,
             shifted_data,
@@ -315,7 +337,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shifted-data", default=None, help="separately generated shifted test set")
     p.add_argument("--test-fraction", type=float, default=0.1)
     p.add_argument("--noise", default="tof", help="DepthNoise preset for the noisy test set")
-    p.add_argument("--max-test-frames", type=int, default=None)
+    p.add_argument(
+        "--max-test-frames",
+        type=int,
+        default=None,
+        help="score at most this many frames of each test set (a seeded random subset)",
+    )
     add_train_arguments(p, TrainConfig(epochs=10))
     return p
 

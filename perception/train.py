@@ -827,6 +827,9 @@ def _train(
             "train_config",
             "parameters",
             "data",
+            # So an evaluation can refuse test frames the model was trained on.
+            "train_episodes",
+            "val_episodes",
         )
         info = {k: result[k] for k in keep if k in result}
         info["flow_source"] = result.get("flow_source") or cfg.flow_source

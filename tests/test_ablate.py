@@ -10,6 +10,7 @@ import pytest
 
 from perception.ablate import aggregate, main, markdown_table
 from perception.generate import main as generate
+from perception.train import TrainConfig
 
 # 160 x 120 is the smallest image the default 90 x 110 crop fits in.
 TINY = ["--frames-per-episode", "25", "--width", "160", "--height", "120", "--no-progress"]
@@ -45,13 +46,18 @@ def test_markdown_table_rows_in_order() -> None:
     assert "0.600 ± 0.100" in rows[0] and "4.00 ± 1.00" in rows[0]  # recall, distance
 
 
-def test_ablation_two_models_two_seeds_all_test_sets(datasets, tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def ablation(datasets, tmp_path_factory) -> tuple[Path, dict]:
     data, shifted = datasets
-    out = tmp_path / "abl"
+    out = tmp_path_factory.mktemp("abl") / "abl"
     io = ["--data", str(data), "--shifted-data", str(shifted), "--out", str(out)]
     runs = ["--seeds", "2", "--models", "U-Net Depth", "im2contact"]
     splits = ["--test-fraction", "0.34", "--val-fraction", "0.3"]
-    report = main([*io, *runs, *splits, *SMALL])
+    return out, main([*io, *runs, *splits, *SMALL])
+
+
+def test_ablation_two_models_two_seeds_all_test_sets(ablation) -> None:
+    out, report = ablation
     saved = json.loads((out / "ablation.json").read_text())
     assert saved["summary"] == json.loads(json.dumps(report["summary"]))
     assert set(saved["summary"]) == {"sim", "sim+tof", "shifted", "shifted+tof"}
@@ -81,3 +87,60 @@ def test_unknown_model_is_rejected(datasets, tmp_path: Path) -> None:
     data, _ = datasets
     with pytest.raises(ValueError, match="unknown models"):
         main(["--data", str(data), "--models", "U-Net RGB", "--out", str(tmp_path), *SMALL])
+
+
+def test_evaluate_scores_checkpoints_like_the_ablation(ablation, datasets, capsys) -> None:
+    from perception.evaluate import main as evaluate_main
+
+    out, report = ablation
+    data, shifted = datasets
+    runs = [r for r in report["runs"] if r["seed"] == 0]
+    test_eps = ",".join(str(e) for e in report["test_episodes"])
+    dump = out / "eval.json"
+    args = [r["checkpoint"] for r in runs] + ["--data", str(data), "--shifted-data", str(shifted)]
+    bf16 = "--bf16" if TrainConfig().bf16 else "--no-bf16"  # as the ablation evaluated
+    assert (
+        evaluate_main([*args, "--episodes", test_eps, bf16, "--out", str(dump), "--no-progress"])
+        == 0
+    )
+    results = json.loads(dump.read_text())["results"]
+    assert set(results) == {"sim", "sim+tof", "shifted", "shifted+tof"}
+    for run in runs:
+        (label,) = [k for k in results["sim"] if k.startswith(run["model"] + " (")]
+        for name in results:  # the same frames and noise draws: the same counts
+            got, want = results[name][label], run["test"][name]
+            assert {k: got[k] for k in ("tp", "fp", "fn", "frames")} == {
+                k: want[k] for k in ("tp", "fp", "fn", "frames")
+            }, name
+    printed = capsys.readouterr().out
+    assert "### shifted+tof" in printed and "±" not in printed  # single runs: no error bars
+
+    # Default episodes: the validation episodes the checkpoints recorded.
+    assert (
+        evaluate_main([*args[:1], "--data", str(data), "--max-frames", "5", "--no-progress"]) == 0
+    )
+    # A training episode as a test episode is refused.
+    train_ep = json.loads((Path(runs[0]["checkpoint"]).parent / "metrics.json").read_text())[
+        "train_episodes"
+    ][0]
+    assert evaluate_main([*args[:1], "--data", str(data), "--episodes", str(train_ep)]) == 2
+    assert f"trained on test episodes [{train_ep}]" in capsys.readouterr().err
+
+
+def test_held_out_episodes_rules() -> None:
+    from types import SimpleNamespace
+
+    from perception.evaluate import held_out_episodes
+
+    def ckpt(train, val):
+        return SimpleNamespace(train_info={"train_episodes": train, "val_episodes": val}, path="c")
+
+    a, b = ckpt([0, 1, 2], [3, 4]), ckpt([0, 1, 3], [2, 4])
+    assert held_out_episodes([a], None) == [3, 4]
+    assert held_out_episodes([a, a], [4]) == [4]
+    with pytest.raises(ValueError, match="no common validation episodes"):
+        held_out_episodes([a, b], None)
+    with pytest.raises(ValueError, match="pass --episodes"):
+        held_out_episodes([SimpleNamespace(train_info={}, path="old")], None)
+    with pytest.raises(ValueError, match=r"trained on test episodes \[3\]"):
+        held_out_episodes([a, b], [3, 4])
