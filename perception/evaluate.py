@@ -13,7 +13,8 @@ held-out episodes are ``--episodes`` or else the validation episodes the checkpo
 it was trained on.
 
 Prints one table per test set (rows: checkpoints) and writes them with every count to
-``--out`` (JSON) if given.
+``--out`` (JSON) if given. ``--breakdown`` adds where the false peaks are
+(:func:`perception.metrics.false_positive_breakdown`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any
 if __name__ == "__main__":
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see perception.ablate
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from perception.ablate import (  # noqa: E402
@@ -39,6 +41,12 @@ from perception.ablate import (  # noqa: E402
 )
 from perception.checkpoint import Checkpoint, CheckpointError, load_checkpoint  # noqa: E402
 from perception.data import CorruptDataError  # noqa: E402
+from perception.metrics import (  # noqa: E402
+    FALSE_POSITIVE_KINDS,
+    MetricsConfig,
+    false_positive_breakdown,
+    nms,
+)
 from perception.train import evaluate, parse_episodes, write_json  # noqa: E402
 
 __all__ = ["held_out_episodes", "evaluate_checkpoints", "main"]
@@ -93,11 +101,17 @@ def evaluate_checkpoints(
     bf16: bool = False,
     seed: int = 0,
     progress: bool = True,
+    breakdown: bool = False,
 ) -> dict[str, Any]:
-    """Metrics of every checkpoint on every test set: ``{"results": {set: {label: m}}, ...}``."""
+    """Metrics of every checkpoint on every test set: ``{"results": {set: {label: m}}, ...}``.
+
+    With ``breakdown``, each result also holds ``false_positives``: the counts of
+    :func:`perception.metrics.false_positive_breakdown`.
+    """
     paths = [Path(p) for p in paths]
     ckpts = [load_checkpoint(p) for p in paths]
     test_ids = held_out_episodes(ckpts, episodes)
+    paper = MetricsConfig()  # what train.evaluate scores with
     results: dict[str, dict[str, dict[str, Any]]] = {}
     for path, ckpt in zip(paths, ckpts, strict=True):
         label = _label(ckpt, path)
@@ -116,6 +130,12 @@ def evaluate_checkpoints(
         )
         net = ckpt.build_model()
         for name, ds in sets.items():
+            frames: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+
+            def keep(prob, gt, episode, frame, frames=frames) -> None:
+                peaks, _ = nms(prob, paper.nms_threshold, paper.nms_radius_px, paper.max_peaks)
+                frames.append((episode, frame, gt, peaks))
+
             m = evaluate(
                 net,
                 ckpt.normalization,
@@ -124,7 +144,10 @@ def evaluate_checkpoints(
                 bf16=bf16,
                 progress=progress,
                 desc=f"{label}: {name}",
+                on_frame=keep if breakdown else None,
             )
+            if breakdown:
+                m["false_positives"] = false_positive_breakdown(frames, paper.match_threshold_px)
             results.setdefault(name, {})[label] = m
             log.info(
                 "%s on %s: P %.3f R %.3f F1 %.3f d %.2f (%d frames)",
@@ -154,6 +177,15 @@ def report_markdown(report: dict[str, Any]) -> str:
         summary = {label: {k: aggregate([m[k]]) for k in METRIC_KEYS} for label, m in rows.items()}
         frames = next(iter(rows.values()))["frames"]
         out.append(markdown_table(summary, f"{name} ({frames} frames)", with_se=False))
+        fps = {label: m["false_positives"] for label, m in rows.items() if "false_positives" in m}
+        if fps:
+            out.append(f"False peaks on {name}, by kind (share of all false peaks):\n")
+            out.append("| method | " + " | ".join(FALSE_POSITIVE_KINDS) + " |")
+            out.append("|---|" + "---|" * len(FALSE_POSITIVE_KINDS))
+            for label, c in fps.items():
+                cells = [f"{c[k]} ({c[k] / max(c['fp'], 1):.0%})" for k in FALSE_POSITIVE_KINDS]
+                out.append(f"| {label} | " + " | ".join(cells) + " |")
+            out.append("")
     return "\n".join(out)
 
 
@@ -175,6 +207,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=False)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also sort the false peaks by kind (duplicate, near in time, empty frame, elsewhere)",
+    )
     p.add_argument("--out", default=None, help="write the report here (JSON)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
@@ -192,6 +229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             batch_size=args.batch_size,
             bf16=args.bf16,
             progress=not args.no_progress,
+            breakdown=args.breakdown,
         )
     except (ValueError, CheckpointError, CorruptDataError) as e:
         print(f"perception.evaluate: {e}", file=sys.stderr)

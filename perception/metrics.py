@@ -17,6 +17,7 @@ images are indexed ``[v, u]``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,8 +25,10 @@ from scipy.optimize import linear_sum_assignment
 
 __all__ = [
     "ContactMetrics",
+    "FALSE_POSITIVE_KINDS",
     "MatchResult",
     "MetricsConfig",
+    "false_positive_breakdown",
     "gt_pixels_from_map",
     "match",
     "nms",
@@ -510,3 +513,66 @@ class ContactMetrics:
             "fn": int(fn),
             "frames": int(self.frames),
         }
+
+
+#: Kinds of false-positive peaks told apart by :func:`false_positive_breakdown`.
+FALSE_POSITIVE_KINDS = ("duplicate", "near_in_time", "empty_frame", "elsewhere")
+
+
+def false_positive_breakdown(
+    frames: Sequence[tuple[int, int, np.ndarray, np.ndarray]],
+    threshold_px: float = 15.0,
+    window: int = 3,
+) -> dict[str, int]:
+    """Sort the false-positive peaks of a test set by where they are (a diagnostic).
+
+    ``frames`` holds ``(episode, frame, gt_uv, pred_uv)`` per frame, ``gt_uv`` (M, 2) and
+    ``pred_uv`` (N, 2) pixels. Every peak that :func:`match` leaves unmatched is counted once,
+    as the first kind that applies:
+
+    * ``duplicate``: within ``threshold_px`` of a ground-truth pixel of its own frame
+      (typically one that another peak matched: a blob with several peaks);
+    * ``near_in_time``: within ``threshold_px`` of a ground-truth pixel of another frame of the
+      same episode at most ``window`` frames away (contact predicted early or late);
+    * ``empty_frame``: its frame has no ground truth;
+    * ``elsewhere``: none of these.
+
+    Returns the counts of the four kinds and ``tp`` / ``fp`` (pooled like
+    :class:`ContactMetrics`).
+    """
+    _check_match_threshold(threshold_px)
+    if window < 0:
+        raise ValueError(f"window must be >= 0, got {window}")
+    gt_at = {}
+    for ep, t, gt, _ in frames:
+        gt_at[(int(ep), int(t))] = _as_pixels(np.asarray(gt, np.float64), "gt_uv")
+
+    def near(points: np.ndarray, p: np.ndarray) -> bool:
+        return len(points) > 0 and float(np.min(np.linalg.norm(points - p, axis=1))) < threshold_px
+
+    counts = dict.fromkeys(FALSE_POSITIVE_KINDS, 0) | {"tp": 0, "fp": 0}
+    for ep, t, gt, pred in frames:
+        ep, t = int(ep), int(t)
+        gt = gt_at[(ep, t)]
+        pred = _as_pixels(np.asarray(pred, np.float64), "pred_uv")
+        r = match(gt, pred, threshold_px)
+        counts["tp"] += r.tp
+        counts["fp"] += r.fp
+        matched = set(r.pairs[:, 1].tolist())
+        others = [
+            gt_at[(ep, t + d)] for d in range(-window, window + 1) if d and (ep, t + d) in gt_at
+        ]
+        for j in range(len(pred)):
+            if j in matched:
+                continue
+            p = pred[j]
+            if near(gt, p):
+                kind = "duplicate"
+            elif any(near(o, p) for o in others):
+                kind = "near_in_time"
+            elif len(gt) == 0:
+                kind = "empty_frame"
+            else:
+                kind = "elsewhere"
+            counts[kind] += 1
+    return counts

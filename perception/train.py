@@ -42,7 +42,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -511,11 +511,13 @@ def evaluate(
     device: torch.device | str = "cpu",
     progress: bool = False,
     desc: str = "val",
+    on_frame: Callable[[np.ndarray, np.ndarray, int, int], None] | None = None,
 ) -> dict[str, float | int]:
     """Paper metrics of ``model`` on a dataset (or loader), on full-frame probability maps.
 
     Returns :meth:`ContactMetrics.compute`'s dict plus ``loss`` (the training BCE on the
-    network's region, mean over frames).
+    network's region, mean over frames). ``on_frame(prob, gt_uv, episode, frame)``, if
+    given, sees every frame's full-frame map and ground-truth pixels.
     """
     device = torch.device(device)
     loader = (
@@ -538,8 +540,11 @@ def evaluate(
             if model.config.crop:
                 prob = paste(prob, windows, model.config.image_size, fill=0.0)
             prob_np = prob[:, 0].cpu().numpy()
-            for p, gt in zip(prob_np, _gt_list(batch), strict=True):
+            gts = _gt_list(batch)
+            for i, (p, gt) in enumerate(zip(prob_np, gts, strict=True)):
                 metrics.update(p, gt)
+                if on_frame is not None:
+                    on_frame(p, gt, int(batch["episode"][i]), int(batch["frame"][i]))
             b = prob_np.shape[0]
             total += float(loss) * b
             frames += b

@@ -10,6 +10,7 @@ import pytest
 
 from perception.ablate import aggregate, main, markdown_table
 from perception.generate import main as generate
+from perception.metrics import FALSE_POSITIVE_KINDS
 from perception.train import TrainConfig
 
 # 160 x 120 is the smallest image the default 90 x 110 crop fits in.
@@ -99,10 +100,8 @@ def test_evaluate_scores_checkpoints_like_the_ablation(ablation, datasets, capsy
     dump = out / "eval.json"
     args = [r["checkpoint"] for r in runs] + ["--data", str(data), "--shifted-data", str(shifted)]
     bf16 = "--bf16" if TrainConfig().bf16 else "--no-bf16"  # as the ablation evaluated
-    assert (
-        evaluate_main([*args, "--episodes", test_eps, bf16, "--out", str(dump), "--no-progress"])
-        == 0
-    )
+    opts = ["--episodes", test_eps, bf16, "--out", str(dump), "--breakdown", "--no-progress"]
+    assert evaluate_main([*args, *opts]) == 0
     results = json.loads(dump.read_text())["results"]
     assert set(results) == {"sim", "sim+tof", "shifted", "shifted+tof"}
     for run in runs:
@@ -112,8 +111,12 @@ def test_evaluate_scores_checkpoints_like_the_ablation(ablation, datasets, capsy
             assert {k: got[k] for k in ("tp", "fp", "fn", "frames")} == {
                 k: want[k] for k in ("tp", "fp", "fn", "frames")
             }, name
+            kinds = got["false_positives"]
+            assert kinds["fp"] == got["fp"] and kinds["tp"] == got["tp"], name
+            assert sum(kinds[k] for k in FALSE_POSITIVE_KINDS) == got["fp"], name
     printed = capsys.readouterr().out
     assert "### shifted+tof" in printed and "±" not in printed  # single runs: no error bars
+    assert "False peaks on sim, by kind" in printed
 
     # Default episodes: the validation episodes the checkpoints recorded.
     assert (

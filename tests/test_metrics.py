@@ -541,3 +541,31 @@ def test_gt_pixels_from_map_returns_uv():
     assert gt_pixels_from_map(np.zeros((4, 4), dtype=np.uint8)).shape == (0, 2)
     with pytest.raises(ValueError, match="2-D"):
         gt_pixels_from_map(np.zeros((2, 2, 2), dtype=np.uint8))
+
+
+def test_false_positive_breakdown_kinds():
+    from perception.metrics import false_positive_breakdown
+
+    none = np.zeros((0, 2))
+    frames = [
+        # episode 0: a contact at (50, 50) in frames 1-2 only
+        (0, 0, none, np.array([[52.0, 50.0]])),  # empty frame, contact 1 frame later
+        (0, 1, np.array([[50.0, 50.0]]), np.array([[50.0, 51.0], [56.0, 50.0], [200.0, 9.0]])),
+        (0, 2, np.array([[50.0, 50.0]]), np.array([[50.0, 50.0]])),
+        (0, 9, none, np.array([[50.0, 50.0]])),  # 7 frames after the contact: out of window
+        # episode 1: frame 0 has no ground truth, and episode 0's contact does not count
+        (1, 0, none, np.array([[50.0, 50.0]])),
+    ]
+    c = false_positive_breakdown(frames, threshold_px=15.0, window=3)
+    assert c == {
+        "duplicate": 1,  # (56, 50) next to the matched (50, 51)
+        "near_in_time": 1,  # frame 0's peak
+        "empty_frame": 2,  # frame 9 and episode 1
+        "elsewhere": 1,  # (200, 9)
+        "tp": 2,
+        "fp": 5,
+    }
+    assert false_positive_breakdown(frames, window=0)["near_in_time"] == 0
+    assert false_positive_breakdown([])["fp"] == 0
+    with pytest.raises(ValueError, match="window"):
+        false_positive_breakdown(frames, window=-1)
