@@ -44,9 +44,9 @@ if __name__ == "__main__":
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 from torch.utils.data import Dataset, Subset  # noqa: E402
 
+from perception.augment import NoisyDepthDataset  # noqa: E402
 from perception.checkpoint import load_checkpoint  # noqa: E402
 from perception.model import ABLATIONS, ModelConfig  # noqa: E402
 from perception.train import (  # noqa: E402
@@ -76,33 +76,6 @@ METRIC_COLUMNS = (
     ("f1", "F1 ↑"),
     ("avg_tp_distance_px", "Avg. TP distance [px] ↓"),
 )
-
-
-class NoisyDepthDataset(Dataset):
-    """Wrap a frame dataset: apply a depth-noise model to ``depth`` and ``obj_ref`` per item.
-
-    The noise of item ``i`` is drawn from ``np.random.default_rng([seed, i])``, so the noisy
-    test set is the same for every model and run. ``noise`` is e.g.
-    ``contact_gym.noise.DepthNoise("tof")``.
-    """
-
-    def __init__(self, base: Dataset, noise: Any, seed: int = 0) -> None:
-        self.base = base
-        self.noise = noise
-        self.seed = int(seed)
-
-    def __len__(self) -> int:
-        return len(self.base)
-
-    def __getitem__(self, i: int) -> dict[str, Any]:
-        item = dict(self.base[i])
-        rng = np.random.default_rng([self.seed, int(i)])
-        for key in ("depth", "obj_ref"):
-            if key in item:
-                d = item[key]
-                noisy = self.noise(d[0].numpy(), rng)
-                item[key] = torch.from_numpy(np.ascontiguousarray(noisy, np.float32))[None]
-        return item
 
 
 def _slug(name: str) -> str:

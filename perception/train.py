@@ -165,6 +165,13 @@ class TrainConfig:
         Crop models: read every frame once and keep only the end-effector crops in memory
         (:class:`perception.cache.CropCache`, ~80 kB a frame for 90 x 110), instead of
         decompressing full frames from the shards every epoch. Full-frame models ignore it.
+    depth_noise : str or None
+        Train on noisy depth: a :class:`contact_gym.noise.DepthNoise` preset (``"tof"``,
+        ``"mild"``) applied with fresh draws to the depth and object-reference inputs of a
+        ``depth_noise_prob`` share of the training frames (:mod:`perception.augment`); None
+        (default): clean depth, as in the paper. Validation stays clean.
+    depth_noise_prob : float
+        Share of training frames that get depth noise, in [0, 1].
     norm_frames : int
         Number of training frames sampled to compute the input normalization.
     out_dir : str
@@ -207,6 +214,8 @@ class TrainConfig:
     max_val_frames: int | None = None
     train_frames_per_epoch: int | None = None
     cache_crops: bool = True
+    depth_noise: str | None = None
+    depth_noise_prob: float = 0.5
     norm_frames: int = 64
     out_dir: str = "runs/im2contact"
     checkpoint_name: str = "best.pt"
@@ -240,6 +249,14 @@ class TrainConfig:
             v = getattr(self, key)
             if v is not None and v < 1:
                 raise ValueError(f"TrainConfig.{key} must be None or >= 1, got {v}")
+        if not 0.0 <= self.depth_noise_prob <= 1.0:
+            raise ValueError(
+                f"TrainConfig.depth_noise_prob must be in [0, 1], got {self.depth_noise_prob}"
+            )
+        if self.depth_noise is not None:
+            from contact_gym.noise import DepthNoiseConfig
+
+            DepthNoiseConfig.preset(self.depth_noise)  # an unknown name fails here, not later
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable dict."""
@@ -739,6 +756,15 @@ def _train(
                 time.perf_counter() - t0,
             )
 
+    if cfg.depth_noise is not None:
+        from contact_gym.noise import DepthNoise
+        from perception.augment import NoisyDepthDataset
+
+        # After the cache: crops are noised as they are served, anew every epoch.
+        train_set = NoisyDepthDataset(
+            train_set, DepthNoise(cfg.depth_noise), cfg.seed, cfg.depth_noise_prob, fresh=True
+        )
+
     net = Im2ContactNet(mcfg).to(device)
     if cfg.channels_last:
         net = net.to(memory_format=torch.channels_last)
@@ -1011,6 +1037,17 @@ def add_train_arguments(p: argparse.ArgumentParser, defaults: TrainConfig | None
         default=d.model_overrides.get("base_channels"),
         help="override ModelConfig.base_channels",
     )
+    p.add_argument(
+        "--depth-noise",
+        default=d.depth_noise,
+        help="train on noisy depth: a contact_gym.noise.DepthNoise preset (tof, mild)",
+    )
+    p.add_argument(
+        "--depth-noise-prob",
+        type=float,
+        default=d.depth_noise_prob,
+        help="share of training frames that get depth noise",
+    )
     p.add_argument("--flow-source", default=d.flow_source)
     p.add_argument("--no-progress", action="store_true", help="disable tqdm progress bars")
 
@@ -1039,6 +1076,8 @@ def config_from_args(args: argparse.Namespace, **extra: Any) -> TrainConfig:
         max_val_frames=args.max_val_frames,
         train_frames_per_epoch=args.train_frames_per_epoch,
         cache_crops=args.cache_crops,
+        depth_noise=args.depth_noise,
+        depth_noise_prob=args.depth_noise_prob,
         model_overrides=overrides,
         flow_source=args.flow_source,
         progress=not args.no_progress,

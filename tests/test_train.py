@@ -524,3 +524,28 @@ def test_split_ids_matches_the_dataset_split() -> None:
     assert split_ids(range(40), 0.2, seed=0) == split_episodes(list(range(40)), 0.2, seed=0)
     rest, held = split_ids(range(2), 0.9, seed=0)
     assert len(rest) == 1 and len(held) == 1
+
+
+def test_depth_noise_training_option(tmp_path):
+    """prob 0 trains exactly like clean depth; prob 1 trains on other inputs; bad names fail."""
+
+    def run(name, **kw):
+        cfg = TrainConfig(
+            model="w/o obj-ref+flow", model_overrides=SMALL, epochs=1, batch_size=8,
+            patience=0, out_dir=str(tmp_path / name), progress=False, norm_frames=16,
+            threads=1, bf16=False, **kw,
+        )  # fmt: skip
+        train(cfg, train_set=FakeContactDataset(24, seed=1), val_set=FakeContactDataset(8, seed=2))
+        return load_checkpoint(tmp_path / name / "best.pt")
+
+    clean = run("clean")
+    never = run("never", depth_noise="tof", depth_noise_prob=0.0)
+    always = run("always", depth_noise="tof", depth_noise_prob=1.0)
+    for k, v in clean.state_dict.items():
+        assert torch.equal(v, never.state_dict[k]), k
+    assert any(not torch.equal(v, always.state_dict[k]) for k, v in clean.state_dict.items())
+    assert always.train_info["train_config"]["depth_noise"] == "tof"
+    with pytest.raises(ValueError, match="unknown depth-noise preset"):
+        TrainConfig(depth_noise="kinect")
+    with pytest.raises(ValueError, match="depth_noise_prob"):
+        TrainConfig(depth_noise="tof", depth_noise_prob=2.0)
