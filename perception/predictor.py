@@ -55,10 +55,20 @@ __all__ = ["Im2Contact", "Contacts", "contacts_from_prob", "default_weights_path
 
 DEFAULT_WEIGHTS = "im2contact_small.pt"
 
+#: Shipped checkpoints by name (files in ``perception/weights``): ``im2contact_small`` trained
+#: on clean simulated depth (the default), ``im2contact_small_tof`` on depth with the
+#: time-of-flight noise of ``contact_gym.noise`` on half the frames (for noisy or real depth).
+PRETRAINED = {
+    "im2contact_small": "im2contact_small.pt",
+    "im2contact_small_tof": "im2contact_small_tof.pt",
+}
 
-def default_weights_path() -> Path:
-    """Path of the shipped checkpoint ``perception/weights/im2contact_small.pt`` (may not exist)."""
-    return Path(str(importlib.resources.files("perception").joinpath("weights", DEFAULT_WEIGHTS)))
+
+def default_weights_path(name: str = "im2contact_small") -> Path:
+    """Path of a shipped checkpoint (:data:`PRETRAINED`; may not exist)."""
+    if name not in PRETRAINED:
+        raise ValueError(f"unknown shipped weights {name!r}; choose from {list(PRETRAINED)}")
+    return Path(str(importlib.resources.files("perception").joinpath("weights", PRETRAINED[name])))
 
 
 @dataclass
@@ -235,7 +245,8 @@ class Im2Contact:
     ) -> Im2Contact:
         """Load a checkpoint (:func:`perception.checkpoint.load_checkpoint`).
 
-        ``path=None`` loads the shipped ``perception/weights/im2contact_small.pt``. Other
+        ``path=None`` loads the shipped ``perception/weights/im2contact_small.pt``; a name of
+        :data:`PRETRAINED` (``"im2contact_small_tof"``) another shipped checkpoint. Other
         keyword arguments (``fuse``, ``flow_margin``, ``obj_ref_cache_size``) go to the
         constructor.
 
@@ -249,8 +260,8 @@ class Im2Contact:
         if isinstance(path, Checkpoint):
             ckpt = path
         else:
-            if path is None:
-                p = default_weights_path()
+            if path is None or (isinstance(path, str) and path in PRETRAINED):
+                p = default_weights_path(path or "im2contact_small")
                 if not p.is_file():
                     raise FileNotFoundError(
                         f"the shipped im2contact weights are missing ({p}); create them with "

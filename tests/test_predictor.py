@@ -218,7 +218,7 @@ def test_contacts_back_projection_of_a_known_peak(setup, monkeypatch):
 
 
 def test_from_pretrained_without_shipped_weights(monkeypatch, tmp_path):
-    monkeypatch.setattr(predictor_mod, "default_weights_path", lambda: tmp_path / "none.pt")
+    monkeypatch.setattr(predictor_mod, "default_weights_path", lambda name: tmp_path / "none.pt")
     with pytest.raises(FileNotFoundError, match=r"python -m perception\.pretrain"):
         Im2Contact.from_pretrained()
 

@@ -39,6 +39,20 @@ def test_shipped_model_predicts_a_crop_probability_map(shipped):
     assert np.all(np.abs(rows - v) <= 90) and np.all(np.abs(cols - u) <= 110)
 
 
+def test_shipped_variants_by_name():
+    from perception.predictor import PRETRAINED, default_weights_path
+
+    tof = Im2Contact.from_pretrained("im2contact_small_tof", threads=1)
+    assert tof.train_info["train_config"]["depth_noise"] == "tof"
+    clean = Im2Contact.from_pretrained("im2contact_small", threads=1)
+    assert clean.train_info["train_config"].get("depth_noise") is None
+    assert tof.model.config == clean.model.config  # the same network, other training data
+    for name in PRETRAINED:
+        assert default_weights_path(name).with_suffix(".json").is_file(), name
+    with pytest.raises(ValueError, match="unknown shipped weights"):
+        default_weights_path("im2contact_large")
+
+
 def test_model_source_wrapper_steps(shipped):
     env = Im2ContactObservation(ContactPandaEnv(), source="model", predictor=shipped)
     obs, info = env.reset(seed=5)
