@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import json
 import os
 import queue
 import signal
@@ -40,7 +41,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any
 
 from perception.data import (
@@ -189,7 +190,17 @@ def _with_defaults(old_config: dict[str, Any]) -> dict[str, Any]:
         for f in fields(GenerationConfig)
         if f.default is not MISSING and f.name not in old_config
     }
-    return {**defaults, **old_config}
+    out = {**defaults, **old_config}
+    env = old_config.get("environment")
+    if isinstance(env, dict):
+        # The same for the env's own config records (e.g. EnvConfig.depth_noise).
+        env = dict(env)
+        for name, current in GenerationConfig(episodes=1).env_configs().items():
+            if isinstance(env.get(name), dict):
+                fresh = json.loads(json.dumps(asdict(type(current)()), default=list))
+                env[name] = {**{k: v for k, v in fresh.items() if k not in env[name]}, **env[name]}
+        out["environment"] = env
+    return out
 
 
 class OutputLockedError(RuntimeError):

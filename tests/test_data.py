@@ -532,9 +532,11 @@ def test_shifted_generation_options(tmp_path):
 def test_growing_a_dataset_keeps_its_shards(dataset_dir: Path, tmp_path: Path) -> None:
     root = _copy(dataset_dir, tmp_path / "d")
     kept_mtime = (root / "shard-00000.h5").stat().st_mtime_ns
-    # A manifest of an older version, before the shifted-set options existed.
+    # A manifest of an older version, before the shifted-set options and the env's sensor
+    # noise existed.
     m = json.loads((root / "manifest.json").read_text())
     del m["config"]["size_range"], m["config"]["camera_offset"]
+    del m["config"]["environment"]["env_config"]["depth_noise"]
     (root / "manifest.json").write_text(json.dumps(m))
 
     bigger = GenerationConfig(

@@ -283,3 +283,29 @@ def test_depth_does_not_depend_on_rendering_rgb():
     np.testing.assert_allclose(a["depth"], b["depth"], atol=1e-4)
     with_rgb.close()
     depth_only.close()
+
+
+def test_depth_noise_changes_only_the_sensed_depth():
+    clean = ContactPandaEnv(width=160, height=120)
+    noisy = ContactPandaEnv(width=160, height=120, env_config=EnvConfig(depth_noise="tof"))
+    again = ContactPandaEnv(width=160, height=120, env_config=EnvConfig(depth_noise="tof"))
+    outs = [env.reset(seed=4) for env in (clean, noisy, again)]
+    action = np.array([0.0, 0.0, -0.03])
+    for _ in range(6):  # the held object touches down in frame 5 of this seed
+        outs = [env.step(action) for env in (clean, noisy, again)]
+    (o_c, *_, i_c), (o_n, *_, i_n), (o_a, *_, i_a) = outs
+    # The scene, the robot and the labels do not depend on the sensor noise ...
+    assert len(i_c["contacts"]) > 0
+    assert np.array_equal(o_c["proprio"], o_n["proprio"])
+    assert i_c["contacts"] == i_n["contacts"]
+    assert np.array_equal(i_c["contact_map"], i_n["contact_map"])
+    # ... the depth does, within the observation space, the same for the same seed.
+    assert not np.array_equal(o_c["depth"], o_n["depth"])
+    assert noisy.observation_space["depth"].contains(o_n["depth"])
+    assert np.array_equal(o_n["depth"], o_a["depth"])
+    assert np.array_equal(noisy._last_depth, o_n["depth"])  # what Im2ContactObservation reads
+    assert not np.array_equal(noisy.render_object_reference(), clean.render_object_reference())
+    for env in (clean, noisy, again):
+        env.close()
+    with pytest.raises(ValueError, match="unknown depth-noise preset"):
+        EnvConfig(depth_noise="kinect")

@@ -90,6 +90,12 @@ class EnvConfig:
         settling diverges.
     start_tolerance:
         Largest accepted start-pose IK error, m (and 10x this in rad).
+    depth_noise:
+        Sensor noise of the depth camera: a :class:`contact_gym.noise.DepthNoise` preset
+        (``"tof"``, ``"mild"``) applied to ``obs["depth"]`` and to
+        :meth:`ContactPandaEnv.render_object_reference`, with its own random stream from the
+        episode seed (the scene and labels are the same with or without it; contact
+        visibility is judged on the clean depth). None (default): clean rendered depth.
     """
 
     frame_hz: float = 10.0
@@ -106,6 +112,7 @@ class EnvConfig:
     visibility_tol: float = 0.01
     settle_retries: int = 5
     start_tolerance: float = 0.005
+    depth_noise: str | None = None
 
     def __post_init__(self) -> None:
         if self.action_mode not in ("frame", "tick"):
@@ -115,6 +122,10 @@ class EnvConfig:
             raise ValueError("control_hz must be a positive integer multiple of frame_hz")
         if self.episode_seconds <= 0:
             raise ValueError("episode_seconds must be positive")
+        if self.depth_noise is not None:
+            from contact_gym.noise import DepthNoiseConfig
+
+            DepthNoiseConfig.preset(self.depth_noise)  # an unknown name fails here
 
 
 class ContactPandaEnv(gym.Env):
@@ -198,6 +209,12 @@ class ContactPandaEnv(gym.Env):
         self._frame = 0
         self._last_obs: dict | None = None
         self._last_depth: np.ndarray | None = None
+        self._depth_noise = None
+        self._sensor_rng = np.random.default_rng(0)
+        if self.cfg.depth_noise is not None:
+            from contact_gym.noise import DepthNoise
+
+            self._depth_noise = DepthNoise(self.cfg.depth_noise)
         self._last_rgb: np.ndarray | None = None
 
     # ------------------------------------------------------------------ building
@@ -313,6 +330,10 @@ class ContactPandaEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if self._depth_noise is not None:
+            # A child stream: drawing sensor noise must not change the scenes that follow.
+            child = self.np_random.bit_generator.seed_seq.spawn(1)[0]
+            self._sensor_rng = np.random.Generator(np.random.PCG64(child))
         self._episode_reset(self.np_random)
         self._frame = 0
         obs, info = self._observe()
@@ -434,7 +455,15 @@ class ContactPandaEnv(gym.Env):
             depth=True,
             max_depth=self.camera_cfg.max_depth,
         )
-        return depth
+        return self._sensed(depth)
+
+    def _sensed(self, depth: np.ndarray) -> np.ndarray:
+        """``depth`` as the configured sensor would report it (EnvConfig.depth_noise)."""
+        if self._depth_noise is None:
+            return depth
+        noisy = self._depth_noise(depth, self._sensor_rng)
+        noisy[noisy > self.camera_cfg.max_depth] = 0.0  # beyond the range: no return
+        return noisy
 
     def held_object_info(self) -> dict:
         held = self.sample.held.as_dict()
@@ -444,13 +473,14 @@ class ContactPandaEnv(gym.Env):
     def _observe(self) -> tuple[dict, dict]:
         want_rgb = "rgb" in self.obs_keys
         rgb, depth = self.render_depth_rgb(want_rgb)
-        self._last_depth, self._last_rgb = depth, rgb
+        sensed = self._sensed(depth)  # what the camera reports; labels use the clean depth
+        self._last_depth, self._last_rgb = sensed, rgb
         T = self.T_cam_world
         ee_pos, ee_quat = self.ee_pose()
         ee_uv, _ = cam.project(ee_pos, self.K, T)
         obs: dict[str, np.ndarray] = {}
         if "depth" in self.obs_keys:
-            obs["depth"] = depth
+            obs["depth"] = sensed
         if want_rgb:
             obs["rgb"] = rgb
         if "proprio" in self.obs_keys:
