@@ -45,7 +45,6 @@ from perception.metrics import (  # noqa: E402
     FALSE_POSITIVE_KINDS,
     MetricsConfig,
     false_positive_breakdown,
-    nms,
 )
 from perception.train import evaluate, parse_episodes, write_json  # noqa: E402
 
@@ -111,7 +110,6 @@ def evaluate_checkpoints(
     paths = [Path(p) for p in paths]
     ckpts = [load_checkpoint(p) for p in paths]
     test_ids = held_out_episodes(ckpts, episodes)
-    paper = MetricsConfig()  # what train.evaluate scores with
     results: dict[str, dict[str, dict[str, Any]]] = {}
     for path, ckpt in zip(paths, ckpts, strict=True):
         label = _label(ckpt, path)
@@ -132,8 +130,7 @@ def evaluate_checkpoints(
         for name, ds in sets.items():
             frames: list[tuple[int, int, np.ndarray, np.ndarray]] = []
 
-            def keep(prob, gt, episode, frame, frames=frames) -> None:
-                peaks, _ = nms(prob, paper.nms_threshold, paper.nms_radius_px, paper.max_peaks)
+            def keep(peaks, gt, episode, frame, frames=frames) -> None:
                 frames.append((episode, frame, gt, peaks))
 
             m = evaluate(
@@ -147,7 +144,10 @@ def evaluate_checkpoints(
                 on_frame=keep if breakdown else None,
             )
             if breakdown:
-                m["false_positives"] = false_positive_breakdown(frames, paper.match_threshold_px)
+                m["false_positives"] = false_positive_breakdown(
+                    frames,
+                    MetricsConfig().match_threshold_px,  # what train.evaluate matched with
+                )
             results.setdefault(name, {})[label] = m
             log.info(
                 "%s on %s: P %.3f R %.3f F1 %.3f d %.2f (%d frames)",

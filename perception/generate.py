@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import fcntl
-import json
 import os
 import queue
 import signal
@@ -56,6 +55,7 @@ from perception.data import (
     GenerationConfig,
     Manifest,
     ShardRecord,
+    _jsonable,
     close_cached_envs,
     config_diff,
     generate_chunk,
@@ -197,7 +197,7 @@ def _with_defaults(old_config: dict[str, Any]) -> dict[str, Any]:
         env = dict(env)
         for name, current in GenerationConfig(episodes=1).env_configs().items():
             if isinstance(env.get(name), dict):
-                fresh = json.loads(json.dumps(asdict(type(current)()), default=list))
+                fresh = _jsonable(asdict(type(current)()))
                 env[name] = {**{k: v for k, v in fresh.items() if k not in env[name]}, **env[name]}
         out["environment"] = env
     return out

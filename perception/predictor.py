@@ -53,8 +53,6 @@ from perception.model import Im2ContactNet, crop_window
 
 __all__ = ["Im2Contact", "Contacts", "contacts_from_prob", "default_weights_path"]
 
-DEFAULT_WEIGHTS = "im2contact_small.pt"
-
 #: Shipped checkpoints by name (files in ``perception/weights``): ``im2contact_small`` trained
 #: on clean simulated depth (the default), ``im2contact_small_tof`` on depth with the
 #: time-of-flight noise of ``contact_gym.noise`` on half the frames (for noisy or real depth).
@@ -64,7 +62,11 @@ PRETRAINED = {
 }
 
 
-def default_weights_path(name: str = "im2contact_small") -> Path:
+#: The checkpoint ``Im2Contact.from_pretrained()`` loads.
+DEFAULT_PRETRAINED = "im2contact_small"
+
+
+def default_weights_path(name: str = DEFAULT_PRETRAINED) -> Path:
     """Path of a shipped checkpoint (:data:`PRETRAINED`; may not exist)."""
     if name not in PRETRAINED:
         raise ValueError(f"unknown shipped weights {name!r}; choose from {list(PRETRAINED)}")
@@ -261,7 +263,7 @@ class Im2Contact:
             ckpt = path
         else:
             if path is None or (isinstance(path, str) and path in PRETRAINED):
-                p = default_weights_path(path or "im2contact_small")
+                p = default_weights_path(path or DEFAULT_PRETRAINED)
                 if not p.is_file():
                     raise FileNotFoundError(
                         f"the shipped im2contact weights are missing ({p}); create them with "

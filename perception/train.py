@@ -62,7 +62,7 @@ from tqdm.auto import tqdm  # noqa: E402
 import contact_gym  # noqa: E402
 from perception import distributed as pdist  # noqa: E402
 from perception.checkpoint import Normalization, model_inputs, save_checkpoint  # noqa: E402
-from perception.metrics import ContactMetrics, MetricsConfig  # noqa: E402
+from perception.metrics import ContactMetrics, MetricsConfig, nms  # noqa: E402
 from perception.model import (  # noqa: E402
     ABLATIONS,
     Im2ContactNet,
@@ -533,8 +533,8 @@ def evaluate(
     """Paper metrics of ``model`` on a dataset (or loader), on full-frame probability maps.
 
     Returns :meth:`ContactMetrics.compute`'s dict plus ``loss`` (the training BCE on the
-    network's region, mean over frames). ``on_frame(prob, gt_uv, episode, frame)``, if
-    given, sees every frame's full-frame map and ground-truth pixels.
+    network's region, mean over frames). ``on_frame(peaks_uv, gt_uv, episode, frame)``, if
+    given, sees every frame's NMS peaks (those the metrics scored) and ground-truth pixels.
     """
     device = torch.device(device)
     loader = (
@@ -557,11 +557,12 @@ def evaluate(
             if model.config.crop:
                 prob = paste(prob, windows, model.config.image_size, fill=0.0)
             prob_np = prob[:, 0].cpu().numpy()
-            gts = _gt_list(batch)
-            for i, (p, gt) in enumerate(zip(prob_np, gts, strict=True)):
-                metrics.update(p, gt)
+            c = metrics.config
+            for i, (p, gt) in enumerate(zip(prob_np, _gt_list(batch), strict=True)):
+                peaks, _ = nms(p, c.nms_threshold, c.nms_radius_px, c.max_peaks)
+                metrics.update_peaks(peaks, gt)
                 if on_frame is not None:
-                    on_frame(p, gt, int(batch["episode"][i]), int(batch["frame"][i]))
+                    on_frame(peaks, gt, int(batch["episode"][i]), int(batch["frame"][i]))
             b = prob_np.shape[0]
             total += float(loss) * b
             frames += b
