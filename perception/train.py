@@ -141,6 +141,11 @@ class TrainConfig:
     episodes : list of int or None
         Restrict training + validation to these episodes (e.g. to keep a test set apart);
         None: all episodes of the dataset.
+    val_episodes : list of int or None
+        Hold out exactly these episodes for validation (``val_fraction`` is then unused) and
+        train on the others (of ``episodes``, or of the whole dataset). Keeps the held-out
+        episodes fixed when a dataset grows or a smaller subset is trained, so models trained
+        on different amounts of data are scored on the same frames. None: the seeded split.
     seed : int
         Seed of the weights' init, the shuffling and the frame sub-sampling.
     num_workers : int
@@ -205,6 +210,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     split_seed: int = 0
     episodes: list[int] | None = None
+    val_episodes: list[int] | None = None
     seed: int = 0
     num_workers: int = 0
     threads: int | None = None
@@ -578,6 +584,23 @@ def evaluate(
 # --------------------------------------------------------------------------------------------
 
 
+def _explicit_split(
+    manifest: Any, episodes: Sequence[int] | None, val_episodes: Sequence[int], data: Any
+) -> tuple[list[int], list[int]]:
+    """``(train, val)``: ``val_episodes`` held out, the rest of ``episodes`` (or all) trained."""
+    available = {int(e) for e in manifest.episode_ids}
+    missing = sorted({int(e) for e in val_episodes} - available)
+    if missing:
+        raise ValueError(f"TrainConfig.val_episodes not in {data}: {missing[:10]}")
+    pool = sorted(available) if episodes is None else [int(e) for e in episodes]
+    val = sorted({int(e) for e in val_episodes})
+    held = set(val)
+    train_ids = [e for e in pool if e not in held]
+    if not train_ids:
+        raise ValueError("TrainConfig: no training episodes left after val_episodes")
+    return train_ids, val
+
+
 def _load_datasets(
     cfg: TrainConfig, model_hint: Any, checksums: bool = True
 ) -> tuple[Dataset, Dataset, dict[str, Any]]:
@@ -587,7 +610,9 @@ def _load_datasets(
     if cfg.data is None:
         raise ValueError("TrainConfig.data is required unless train() is given datasets")
     manifest = pdata.verify_dataset(cfg.data, checksums=checksums)
-    if cfg.episodes is None:
+    if cfg.val_episodes is not None:
+        train_ids, val_ids = _explicit_split(manifest, cfg.episodes, cfg.val_episodes, cfg.data)
+    elif cfg.episodes is None:
         train_ids, val_ids = pdata.split_episodes(
             manifest, val_fraction=cfg.val_fraction, seed=cfg.split_seed
         )
@@ -1126,6 +1151,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="use only these episodes (train + validation), e.g. '0-39' or '0-9,20-29' "
         "(default: all)",
     )
+    p.add_argument(
+        "--val-episodes",
+        type=parse_episodes,
+        default=None,
+        metavar="SPEC",
+        help="hold out exactly these episodes for validation and train on the others "
+        "(default: the seeded --val-fraction split)",
+    )
     p.add_argument("--dump-weights", default=None, help=argparse.SUPPRESS)  # tests: rank{r}.pt
     add_train_arguments(p)
     args = p.parse_args(argv)
@@ -1138,6 +1171,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         log_dir=args.log_dir,
         seed=args.seed,
         episodes=args.episodes,
+        val_episodes=args.val_episodes,
     )
     result = train(cfg, device=args.device, dump_weights=args.dump_weights)
     if int(os.environ.get("RANK", "0")) == 0:

@@ -549,3 +549,22 @@ def test_depth_noise_training_option(tmp_path):
         TrainConfig(depth_noise="kinect")
     with pytest.raises(ValueError, match="depth_noise_prob"):
         TrainConfig(depth_noise="tof", depth_noise_prob=2.0)
+
+
+def test_explicit_val_episodes_split() -> None:
+    """val_episodes are held out exactly, whatever the dataset size; bad lists fail clearly."""
+    from types import SimpleNamespace
+
+    from perception.train import _explicit_split
+
+    small = SimpleNamespace(episode_ids=list(range(10)))
+    grown = SimpleNamespace(episode_ids=list(range(20)))
+    assert _explicit_split(small, None, [7, 2], "d") == ([0, 1, 3, 4, 5, 6, 8, 9], [2, 7])
+    train_ids, val = _explicit_split(grown, None, [2, 7], "d")
+    assert val == [2, 7] and len(train_ids) == 18 and not set(train_ids) & {2, 7}
+    assert _explicit_split(grown, [0, 1, 2, 3], [2], "d") == ([0, 1, 3], [2])
+    with pytest.raises(ValueError, match=r"val_episodes not in d: \[12\]"):
+        _explicit_split(small, None, [12], "d")
+    with pytest.raises(ValueError, match="no training episodes left"):
+        _explicit_split(small, [2], [2], "d")
+    assert TrainConfig(val_episodes=[1]).val_episodes == [1]
