@@ -17,6 +17,7 @@ _ENVS = {
     "ContactPanda-v0": "contact_gym.envs.contact_panda:ContactPandaEnv",
     "BookInsertion-v0": "contact_gym.envs.book_insertion:BookInsertionEnv",
     "ToolPush-v0": "contact_gym.envs.tool_push:ToolPushEnv",
+    "ToolPoke-v0": "contact_gym.envs.tool_poke:ToolPokeEnv",
 }
 
 for _env_id, _entry in _ENVS.items():

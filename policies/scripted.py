@@ -417,6 +417,121 @@ class ToolPushPolicy:
         return self.act(obs, self.contact_fn(obs, info))
 
 
+# ---------------------------------------------------------------------- tool poking
+@dataclass
+class PokePolicyConfig:
+    """Gains of :class:`ToolPokePolicy` (metres, metres per frame).
+
+    Attributes
+    ----------
+    descend_speed:
+        Lowering speed of the EE target until the stick touches, m/frame.
+    move_speed:
+        x-y speed of a correction hop, m/frame.
+    hop:
+        Lift of the tip above the felt table height during a correction hop, m.
+    press:
+        How far below the felt table height the target is held while pressing, m
+        (x400 N/m: a ~4 N press).
+    tolerance:
+        Contact-to-mark x-y distance below which the policy stops correcting and presses, m.
+    stall_lag:
+        Without a contact signal, the stick counts as touching when the EE stays this far
+        above its descending target and went down less than ``stall_motion`` in the last
+        frame, m (the proprioceptive fallback).
+    stall_motion:
+        See ``stall_lag``, m.
+    """
+
+    descend_speed: float = 0.01
+    move_speed: float = 0.02
+    hop: float = 0.015
+    press: float = 0.01
+    tolerance: float = 0.006
+    stall_lag: float = 0.02
+    stall_motion: float = 0.002
+
+
+class ToolPokePolicy:
+    """Touch, see where, correct: press a held stick's tip onto the mark of ToolPoke-v0.
+
+    1. *descend* with the EE above the mark until the stick touches the table (contact
+       points on the table; without contacts, the EE stalling above its target);
+    2. where the contacts are is where the tip is: if that is more than ``tolerance`` from
+       the mark, *hop* (lift the tip by ``hop``, shift the EE by the mark-contact offset,
+       descend again);
+    3. *press* lightly and hold still.
+
+    Blind (no contact points) it cannot know where the tip is: it presses where the EE is
+    above the mark, which succeeds only when the in-hand tilt happens to put the tip there.
+    """
+
+    def __init__(
+        self,
+        contact_fn: ContactFn = ground_truth_contacts,
+        max_step: float = 0.02,
+        config: PokePolicyConfig | None = None,
+    ):
+        self.contact_fn = contact_fn
+        self.max_step = max_step
+        self.cfg = config or PokePolicyConfig()
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env, **kwargs) -> ToolPokePolicy:
+        return cls(max_step=float(env.unwrapped.action_space.high[0]), **kwargs)
+
+    def reset(self) -> None:
+        self.phase = "descend"
+        self.target: np.ndarray | None = None
+        self.aim: np.ndarray | None = None  # where the EE should be above the table (x-y)
+        self.surface_z = 0.0  # EE height at which the stick touched
+        self.prev_z: float | None = None
+
+    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
+        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
+        delta = np.clip(delta, -self.max_step, self.max_step)
+        self.target = self.target + delta
+        return delta.astype(np.float32)
+
+    def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        ee = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_pos"]], float)
+        mark = np.asarray(obs["task"][:2], float)
+        if self.target is None:
+            self.target, self.aim = ee.copy(), mark.copy()
+        contacts = np.asarray(contacts, float).reshape(-1, 3)
+        on_table = contacts[contacts[:, 2] < 0.01]
+        went_down = np.inf if self.prev_z is None else self.prev_z - ee[2]
+        self.prev_z = float(ee[2])
+        stalled = ee[2] - self.target[2] > cfg.stall_lag and went_down < cfg.stall_motion
+        if self.phase == "descend":
+            if len(on_table) == 0 and not stalled:
+                goal = np.array([*self.aim, self.target[2] - cfg.descend_speed])
+                speed = np.array([cfg.move_speed, cfg.move_speed, cfg.descend_speed])
+                return self._move_to(goal, speed)
+            self.surface_z = ee[2]
+            self.phase = "press"
+        if self.phase == "press" and len(on_table):
+            offset = mark - on_table[:, :2].mean(axis=0)
+            if np.linalg.norm(offset) > cfg.tolerance:
+                self.aim = ee[:2] + offset
+                self.phase = "hop"
+        if self.phase == "hop":
+            lifted = self.surface_z + cfg.hop
+            if np.linalg.norm(self.target[:2] - self.aim) > 1e-4 or ee[2] < lifted - 0.005:
+                return self._move_to(np.array([*self.aim, lifted]), cfg.move_speed)
+            self.phase = "descend"
+            return self._move_to(self.target, 0.0)
+        return self._move_to(
+            np.array([*self.aim, self.surface_z - cfg.press]),
+            np.array([cfg.move_speed, cfg.move_speed, cfg.descend_speed]),
+        )
+
+    def __call__(self, obs: dict, info: dict) -> np.ndarray:
+        return self.act(obs, self.contact_fn(obs, info))
+
+
 # ---------------------------------------------------------------------- evaluation
 def run_episode(env, policy, seed: int, max_steps: int | None = None) -> dict:
     """One episode of ``policy(obs, info)``; returns success, steps, return, final info."""
@@ -444,7 +559,7 @@ def evaluate(env, policy, seeds) -> list[dict]:
 
 def _main() -> None:
     parser = argparse.ArgumentParser(description="Success rates of the scripted baselines.")
-    parser.add_argument("--task", choices=("book", "push"), default="book")
+    parser.add_argument("--task", choices=("book", "push", "poke"), default="book")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument(
@@ -468,11 +583,16 @@ def _main() -> None:
         policy = BookInsertionPolicy.for_env(
             env, contact_fn=contact_fn, config=BookPolicyConfig(side_hint=args.side_hint)
         )
-    else:
+    elif args.task == "push":
         from contact_gym.envs.tool_push import ToolPushEnv
 
         env = ToolPushEnv(width=160, height=120)
         policy = ToolPushPolicy.for_env(env, contact_fn=contact_fn)
+    else:
+        from contact_gym.envs.tool_poke import ToolPokeEnv
+
+        env = ToolPokeEnv(width=160, height=120)
+        policy = ToolPokePolicy.for_env(env, contact_fn=contact_fn)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     t0 = time.time()
     results = evaluate(env, policy, seeds)

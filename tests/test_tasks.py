@@ -1,4 +1,4 @@
-"""Task environments (BookInsertion, ToolPush) and their scripted baselines."""
+"""Task environments (BookInsertion, ToolPush, ToolPoke) and their scripted baselines."""
 
 from __future__ import annotations
 
@@ -18,11 +18,14 @@ from contact_gym.envs.book_insertion import (
     default_env_config,
 )
 from contact_gym.envs.contact_panda import PROPRIO_SLICES, EnvConfig
+from contact_gym.envs.tool_poke import ToolPokeConfig, ToolPokeEnv
 from contact_gym.envs.tool_push import ToolPushConfig, ToolPushEnv
 from policies.scripted import (
     BookInsertionPolicy,
+    ToolPokePolicy,
     ToolPushPolicy,
     contacts_from_heatmap,
+    no_contacts,
     run_episode,
 )
 
@@ -259,6 +262,100 @@ def test_push_scripted_policy_and_object_contacts(push_env):
         kinds |= set(info["contacts"].partner_kind)
     assert terminated and info["is_success"]
     assert "object" in kinds
+
+
+# ---------------------------------------------------------------------- ToolPoke
+@pytest.fixture(scope="module")
+def poke_env():
+    env = ToolPokeEnv(**SMALL)
+    yield env
+    env.close()
+
+
+def test_poke_env_checker(poke_env):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(poke_env, skip_render_check=True)
+
+
+def test_poke_grasp_is_random_and_hides_the_tip(poke_env):
+    """The in-hand tilt puts the tip beyond the success radius from below the EE, seeded."""
+    cfg = poke_env.task_cfg
+    offsets, azimuths = [], []
+    for seed in range(6):
+        obs, info = poke_env.reset(seed=seed)
+        assert obs["task"].shape == (2,)
+        np.testing.assert_allclose(obs["task"], info["mark"], atol=1e-6)
+        assert cfg.tilt_range[0] <= info["tool_tilt"] <= cfg.tilt_range[1]
+        tip, ee = info["tool_tip"], _ee(obs)
+        assert tip[2] > cfg.start_tip_clearance[0] - 0.01  # starts above the table
+        offsets.append(np.linalg.norm(tip[:2] - ee[:2]))
+        azimuths.append(info["tool_tilt_azimuth"])
+        assert not info["is_success"]
+    assert min(offsets) > cfg.success_radius
+    assert np.ptp(azimuths) > 1.0
+    obs_a, info_a = poke_env.reset(seed=3)
+    obs_b, info_b = poke_env.reset(seed=3)
+    np.testing.assert_array_equal(obs_a["proprio"], obs_b["proprio"])
+    np.testing.assert_array_equal(info_a["tool_tip"], info_b["tool_tip"])
+    with pytest.raises(ValueError, match="tilt_range"):
+        ToolPokeConfig(tilt_range=(0.5, 0.2))
+
+
+def test_poke_contact_guided_policy_succeeds_where_blind_fails(poke_env):
+    """Seeing where the stick touches is what solves the task: the blind policy presses
+    beside the mark (the env's success needs a steady press within the radius)."""
+    seen = ToolPokePolicy.for_env(poke_env)
+    blind = ToolPokePolicy.for_env(poke_env, contact_fn=no_contacts)
+    for seed in (1, 3):
+        r_seen = run_episode(poke_env, seen, seed)
+        assert r_seen["success"], seed
+        assert r_seen["info"]["tip_mark_distance"] <= poke_env.task_cfg.success_radius
+        r_blind = run_episode(poke_env, blind, seed)
+        assert not r_blind["success"], seed
+        assert r_blind["info"]["table_force"] > 0  # it did press, in the wrong place
+        assert r_blind["info"]["tip_mark_distance"] > poke_env.task_cfg.success_radius
+
+
+def test_poke_success_needs_a_steady_press(poke_env, monkeypatch):
+    """Success takes hold_frames of table force >= min_force within the radius, moving at
+    most hold_motion: passing over the mark, touching without force, or pressing beside
+    the mark is not success; the reward rises toward the mark."""
+    import dataclasses as dc
+
+    from contact_gym.contacts import ContactSet
+
+    env, cfg = poke_env, poke_env.task_cfg
+    env.reset(seed=2)
+
+    def table_contact(force: float) -> ContactSet:
+        one = ContactSet.empty()
+        return dc.replace(
+            one,
+            pos_world=np.zeros((1, 3)),
+            force_normal=np.array([force]),
+            partner_kind=np.array(["table"], dtype=object),
+        )
+
+    def run(tips, force: float) -> list[tuple[float, bool]]:
+        env._held.clear()
+        out = []
+        for xy in tips:
+            monkeypatch.setattr(env, "tool_tip", lambda xy=xy: np.array([*xy, 0.0]))
+            out.append(env._task_reward({"contacts": table_contact(force)}))
+        return out
+
+    mark = env.mark
+    still = [mark + [0.005, 0.0]] * cfg.hold_frames
+    sliding = [mark + [0.008 * (i - 1), 0.0] for i in range(cfg.hold_frames)]
+    beside = [mark + [cfg.success_radius + 0.005, 0.0]] * cfg.hold_frames
+    steady = run(still, 5.0)
+    assert [s for _, s in steady] == [False] * (cfg.hold_frames - 1) + [True]
+    assert not any(s for _, s in run(sliding, 5.0))  # over the mark, but moving
+    assert not any(s for _, s in run(still, 0.5 * cfg.min_force))  # no real press
+    assert not any(s for _, s in run(beside, 5.0))
+    far, near = run([mark + [0.06, 0.0]], 5.0)[0][0], run([mark + [0.01, 0.0]], 5.0)[0][0]
+    assert far < near
 
 
 # ---------------------------------------------------------------------- contact signal

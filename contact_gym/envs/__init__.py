@@ -2,6 +2,7 @@
 
 from contact_gym.envs.book_insertion import BookInsertionConfig, BookInsertionEnv
 from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
+from contact_gym.envs.tool_poke import ToolPokeConfig, ToolPokeEnv
 from contact_gym.envs.tool_push import ToolPushConfig, ToolPushEnv
 
 __all__ = [
@@ -9,6 +10,8 @@ __all__ = [
     "BookInsertionEnv",
     "ContactPandaEnv",
     "EnvConfig",
+    "ToolPokeConfig",
+    "ToolPokeEnv",
     "ToolPushConfig",
     "ToolPushEnv",
 ]
