@@ -2,6 +2,7 @@
 
     python examples/train_ppo.py                                   # BookInsertion-v0, GT contacts
     python examples/train_ppo.py --contact none --timesteps 40000
+    python examples/train_ppo.py --task ToolPoke-v0 --contact ground_truth   # contact decides
     python examples/train_ppo.py --task ToolPush-v0 --contact model
 
 ``--contact`` chooses what the agent sees besides proprioception and the task observation:

@@ -22,7 +22,7 @@ from perception.data import GenerationConfig, plan_chunks, sha256_file
 from perception.generate import WorkerError, main, run_generation
 
 REPO = Path(__file__).resolve().parents[1]
-ENV_IDS = ("ContactPanda-v0", "BookInsertion-v0", "ToolPush-v0")
+ENV_IDS = ("ContactPanda-v0", "BookInsertion-v0", "ToolPush-v0", "ToolPoke-v0")
 SMALL = {"width": 80, "height": 60}
 
 

@@ -300,6 +300,8 @@ def test_poke_grasp_is_random_and_hides_the_tip(poke_env):
     np.testing.assert_array_equal(info_a["tool_tip"], info_b["tool_tip"])
     with pytest.raises(ValueError, match="tilt_range"):
         ToolPokeConfig(tilt_range=(0.5, 0.2))
+    with pytest.raises(ValueError, match="tilt_range"):
+        ToolPokeConfig(tilt_range=(0.2, 1.6))
 
 
 def test_poke_contact_guided_policy_succeeds_where_blind_fails(poke_env):

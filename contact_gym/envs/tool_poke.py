@@ -138,7 +138,7 @@ class ToolPokeConfig:
                 raise ValueError(f"ToolPokeConfig.{name} must be (low, high), low <= high")
         if self.tool_radius <= 0 or self.tool_length_range[0] <= self.grasp_offset:
             raise ValueError("ToolPokeConfig: the stick must be longer than grasp_offset")
-        if not 0.0 <= self.tilt_range[0] and self.tilt_range[1] < np.pi / 2:
+        if not (0.0 <= self.tilt_range[0] and self.tilt_range[1] < np.pi / 2):
             raise ValueError("ToolPokeConfig.tilt_range must lie in [0, pi/2)")
         if self.hold_frames < 1 or self.success_radius <= 0 or self.hold_motion < 0:
             raise ValueError(
