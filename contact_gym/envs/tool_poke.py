@@ -14,8 +14,8 @@ Scene
 -----
 No clutter: the table and a flat target mark (visual only, no collision). The robot holds a
 cylinder stick (``tool_radius``, length from ``tool_length_range``) and starts with the
-end effector above a point near the mark and the tip ``start_tip_clearance`` above the
-table.
+end effector within ``start_offset_range`` (1 cm) of the point above the mark and the tip
+``start_tip_clearance`` above the table.
 
 Observation
 -----------
@@ -86,7 +86,10 @@ class ToolPokeConfig:
     mark_region_low, mark_region_high:
         x-y box of the mark's position, m.
     start_offset_range:
-        x-y distance of the start EE from the mark, uniform in a random direction, m.
+        x-y distance of the start EE from the mark, uniform in a random direction, m. Small,
+        so that the tip starts ``tilt_range``'s offset away from the mark: with a wide range
+        the tip would start over the mark by chance, and a blind policy that presses
+        straight down would succeed that often.
     start_tip_clearance:
         Height of the tip above the table at the start, uniform, m.
     success_radius:
@@ -113,7 +116,7 @@ class ToolPokeConfig:
     tilt_range: tuple[float, float] = (0.25, 0.5)
     mark_region_low: tuple[float, float] = (0.45, -0.15)
     mark_region_high: tuple[float, float] = (0.6, 0.15)
-    start_offset_range: tuple[float, float] = (0.0, 0.05)
+    start_offset_range: tuple[float, float] = (0.0, 0.01)
     start_tip_clearance: tuple[float, float] = (0.03, 0.08)
     success_radius: float = 0.02
     min_force: float = 1.0
