@@ -67,7 +67,7 @@ def held_out_episodes(ckpts: Sequence[Checkpoint], episodes: Sequence[int] | Non
     ------
     ValueError
         No episodes given and the checkpoints recorded none or different ones, or a test
-        episode is one a checkpoint was trained on.
+        episode is one a checkpoint was trained or calibrated on (``perception.calibrate``).
     """
     if episodes is None:
         recorded = {tuple(c.train_info.get("val_episodes") or ()) for c in ckpts}
@@ -79,12 +79,18 @@ def held_out_episodes(ckpts: Sequence[Checkpoint], episodes: Sequence[int] | Non
         episodes = list(next(iter(recorded)))
     test = {int(e) for e in episodes}
     for c in ckpts:
-        leak = test & {int(e) for e in c.train_info.get("train_episodes") or ()}
-        if leak:
-            raise ValueError(
-                f"{c.path}: trained on test episodes {sorted(leak)[:10]}"
-                f"{' ...' if len(leak) > 10 else ''}"
-            )
+        uses = [("trained", c.train_info.get("train_episodes") or ())]
+        cal = c.train_info.get("calibration")
+        while cal:  # every calibration of the chain
+            uses.append(("calibrated", cal.get("episodes") or ()))
+            cal = cal.get("previous")
+        for what, used in uses:
+            leak = test & {int(e) for e in used}
+            if leak:
+                raise ValueError(
+                    f"{c.path}: {what} on test episodes {sorted(leak)[:10]}"
+                    f"{' ...' if len(leak) > 10 else ''}"
+                )
     return sorted(test)
 
 

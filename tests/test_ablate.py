@@ -147,3 +147,10 @@ def test_held_out_episodes_rules() -> None:
         held_out_episodes([SimpleNamespace(train_info={}, path="old")], None)
     with pytest.raises(ValueError, match=r"trained on test episodes \[3\]"):
         held_out_episodes([a, b], [3, 4])
+    # Calibration episodes (perception.calibrate), of every calibration in the chain, too.
+    twice = {"episodes": [7], "previous": {"episodes": [5, 6], "previous": None}}
+    c = SimpleNamespace(train_info={**a.train_info, "calibration": twice}, path="cal")
+    assert held_out_episodes([c], None) == [3, 4]
+    for leak in ([7], [6]):
+        with pytest.raises(ValueError, match=rf"calibrated on test episodes \[{leak[0]}\]"):
+            held_out_episodes([c], [3, *leak])
