@@ -58,6 +58,20 @@ def contacts_from_heatmap(
 
 
 # ---------------------------------------------------------------------- book insertion
+class _TargetPolicy:
+    """Integrates the commanded EE target: ``_move_to`` steps it toward a goal at a bounded
+    speed and returns the step as the frame action (the env's displacement of the target)."""
+
+    target: np.ndarray | None
+    max_step: float
+
+    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
+        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
+        delta = np.clip(delta, -self.max_step, self.max_step)
+        self.target = self.target + delta
+        return delta.astype(np.float32)
+
+
 @dataclass
 class BookPolicyConfig:
     """Gains and thresholds of :class:`BookInsertionPolicy` (metres per frame, metres).
@@ -119,7 +133,7 @@ class BookPolicyConfig:
     side_memory: int = 3
 
 
-class BookInsertionPolicy:
+class BookInsertionPolicy(_TargetPolicy):
     """Contact-guided book insertion.
 
     1. *align*: bring the book above the estimated gap (``obs["task"]``), ``hover`` above
@@ -178,12 +192,6 @@ class BookInsertionPolicy:
         self.sweep_dir = 1.0
         self.sweep_half = self.cfg.search_step
         self._recent: list[np.ndarray] = []  # contact y minus bottom y, per recent frame
-
-    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
-        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
-        delta = np.clip(delta, -self.max_step, self.max_step)
-        self.target = self.target + delta
-        return delta.astype(np.float32)
 
     def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
         """Action for this frame from the observation and the (N, 3) contact points."""
@@ -311,7 +319,7 @@ class PushPolicyConfig:
     stop_distance: float = 0.01
 
 
-class ToolPushPolicy:
+class ToolPushPolicy(_TargetPolicy):
     """Push with a stick: go around (above) the object to the pre-push point behind it on the
     goal line, lower the tip, push along the line while correcting the tip's lateral offset,
     and reposition when the object slides off the tip.
@@ -358,12 +366,6 @@ class ToolPushPolicy:
         self.target: np.ndarray | None = None
         self.obj: np.ndarray | None = None
         self.last_contacts = np.zeros((0, 3))
-
-    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
-        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
-        delta = np.clip(delta, -self.max_step, self.max_step)
-        self.target = self.target + delta
-        return delta.astype(np.float32)
 
     def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
         cfg = self.cfg
@@ -453,7 +455,7 @@ class PokePolicyConfig:
     stall_motion: float = 0.002
 
 
-class ToolPokePolicy:
+class ToolPokePolicy(_TargetPolicy):
     """Touch, see where, correct: press a held stick's tip onto the mark of ToolPoke-v0.
 
     1. *descend* with the EE above the mark until the stick touches the table (contact
@@ -488,12 +490,6 @@ class ToolPokePolicy:
         self.aim: np.ndarray | None = None  # where the EE should be above the table (x-y)
         self.surface_z = 0.0  # EE height at which the stick touched
         self.prev_z: float | None = None
-
-    def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
-        delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
-        delta = np.clip(delta, -self.max_step, self.max_step)
-        self.target = self.target + delta
-        return delta.astype(np.float32)
 
     def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
         cfg = self.cfg

@@ -50,7 +50,7 @@ from gymnasium import spaces
 
 from contact_gym import control, robot, scene
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv
+from contact_gym.envs.task import FrameTaskEnv, check_ranges
 
 SHELF_BODY = "bookshelf"
 ROW_BOOK_PREFIX = "shelf_book_"
@@ -146,18 +146,18 @@ class BookInsertionConfig:
     success_bonus: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in (
-            "row_book_thickness_range",
-            "row_height_range",
-            "gap_y_range",
-            "clearance_range",
-            "start_clearance",
-            "start_y_offset",
-            "start_x_offset",
-        ):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"BookInsertionConfig.{name} must be (low, high), low <= high")
+        check_ranges(
+            self,
+            (
+                "row_book_thickness_range",
+                "row_height_range",
+                "gap_y_range",
+                "clearance_range",
+                "start_clearance",
+                "start_y_offset",
+                "start_x_offset",
+            ),
+        )
         if self.clearance_range[0] <= 0:
             raise ValueError("BookInsertionConfig.clearance_range must be positive")
         if self.row_book_thickness_range[0] <= 0 or min(self.book_size) <= 0:

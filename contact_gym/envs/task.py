@@ -15,6 +15,15 @@ from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
 DEFAULT_STIFFNESS_ROT = 30.0
 
 
+def check_ranges(config: object, names: tuple[str, ...]) -> None:
+    """Raise ``ValueError`` naming the field if one of ``config``'s ``(low, high)`` fields has
+    ``low > high``."""
+    for name in names:
+        lo, hi = getattr(config, name)
+        if not lo <= hi:
+            raise ValueError(f"{type(config).__name__}.{name} must be (low, high), low <= high")
+
+
 class FrameTaskEnv(ContactPandaEnv):
     """A ContactPanda task: frame actions in a smaller box, stiffer rotation, no clutter.
 

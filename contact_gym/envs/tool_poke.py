@@ -48,7 +48,7 @@ from gymnasium import spaces
 
 from contact_gym import control, robot, scene
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv
+from contact_gym.envs.task import FrameTaskEnv, check_ranges
 
 MARK_BODY = "poke_mark"
 
@@ -130,15 +130,15 @@ class ToolPokeConfig:
     mark_radius: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in (
-            "tool_length_range",
-            "tilt_range",
-            "start_offset_range",
-            "start_tip_clearance",
-        ):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"ToolPokeConfig.{name} must be (low, high), low <= high")
+        check_ranges(
+            self,
+            (
+                "tool_length_range",
+                "tilt_range",
+                "start_offset_range",
+                "start_tip_clearance",
+            ),
+        )
         if self.tool_radius <= 0 or self.tool_length_range[0] <= self.grasp_offset:
             raise ValueError("ToolPokeConfig: the stick must be longer than grasp_offset")
         if not (0.0 <= self.tilt_range[0] and self.tilt_range[1] < np.pi / 2):

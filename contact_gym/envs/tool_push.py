@@ -36,7 +36,7 @@ from gymnasium import spaces
 
 from contact_gym import control, robot, scene
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv
+from contact_gym.envs.task import FrameTaskEnv, check_ranges
 
 GOAL_BODY = "push_goal"
 
@@ -123,18 +123,18 @@ class ToolPushConfig:
     goal_radius: float = 0.03
 
     def __post_init__(self) -> None:
-        for name in (
-            "object_width_range",
-            "object_height_range",
-            "object_mass_range",
-            "object_friction_range",
-            "goal_distance_range",
-            "start_tip_clearance",
-            "start_distance_range",
-        ):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"ToolPushConfig.{name} must be (low, high), low <= high")
+        check_ranges(
+            self,
+            (
+                "object_width_range",
+                "object_height_range",
+                "object_mass_range",
+                "object_friction_range",
+                "goal_distance_range",
+                "start_tip_clearance",
+                "start_distance_range",
+            ),
+        )
         for shape in self.object_shapes:
             if shape not in ("box", "cylinder"):
                 raise ValueError(f"ToolPushConfig.object_shapes: unknown shape {shape!r}")
