@@ -125,8 +125,9 @@ def metrics_at_offset(
     """The paper's pooled metrics of ``sigmoid(logits + offset)`` (NMS, matching)."""
     cfg = config or MetricsConfig()
     metrics = ContactMetrics(cfg)
-    prob = 1.0 / (1.0 + np.exp(-(outputs.logits + np.float32(offset))))
-    for p, (top, left), gt in zip(prob, outputs.windows, outputs.gt_uv, strict=True):
+    b = np.float32(offset)
+    for logit, (top, left), gt in zip(outputs.logits, outputs.windows, outputs.gt_uv, strict=True):
+        p = 1.0 / (1.0 + np.exp(-(logit + b)))  # per frame: full-frame models hold 300 kB each
         peaks, _ = nms(p, cfg.nms_threshold, cfg.nms_radius_px, cfg.max_peaks)
         metrics.update_peaks(peaks + np.array([left, top]), gt)
     return metrics.compute()
