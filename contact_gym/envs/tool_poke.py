@@ -307,8 +307,7 @@ class ToolPokeEnv(FrameTaskEnv):
         return float(reward), bool(success)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        self._held.clear()
+        obs, info = super().reset(seed=seed, options=options)  # _episode_reset cleared _held
         self._task_reward(info)
         self._held.clear()  # the reset frame does not count toward a hold
         return obs, info
