@@ -198,6 +198,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         out_dir=str(out.parent),
         checkpoint_name=out.name,
         metrics_name=out.with_suffix(".json").name,
+        # The latest epoch's weights go next to the checkpoint, but not into the package.
+        last_checkpoint_name=None
+        if out.resolve() == default_out()
+        else f"{out.stem}_last{out.suffix}",
         log_dir=args.log_dir,
         seed=args.seed,
     )
@@ -206,6 +210,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     best = result["best"] or {}
     summary = {
         "checkpoint": str(out),
+        "last_checkpoint": result["last_checkpoint"],
         "metrics": result["metrics_file"],
         "best_epoch": result["best_epoch"],
         "epochs_run": result["epochs_run"],

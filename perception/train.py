@@ -11,8 +11,8 @@ entropy (``BCEWithLogits``) against the Gaussian-blurred contact maps of a
   (:class:`~perception.metrics.ContactMetrics`: NMS, Hungarian matching, pooled P/R/F1, average
   true-positive distance) on the full-frame probability map;
 * training stops early when the validation F1 has not improved for ``patience`` epochs; the
-  best checkpoint (:mod:`perception.checkpoint`) and ``metrics.json`` are written to
-  ``out_dir``; TensorBoard scalars go to ``log_dir``.
+  best checkpoint (:mod:`perception.checkpoint`), the latest epoch's (``last.pt``) and
+  ``metrics.json`` are written to ``out_dir``; TensorBoard scalars go to ``log_dir``.
 
 The input :class:`~perception.checkpoint.Normalization` is computed from a seeded sample of
 training frames and stored in the checkpoint.
@@ -183,6 +183,11 @@ class TrainConfig:
         Folder for the best checkpoint and ``metrics.json``.
     checkpoint_name, metrics_name : str
         File names inside ``out_dir``.
+    last_checkpoint_name : str or None
+        Also write the latest epoch's weights to this file in ``out_dir`` after every epoch
+        (None: do not). Early stopping keeps the best validation F1 at the fixed NMS
+        threshold, a noisy signal; the last weights let a run be calibrated
+        (:mod:`perception.calibrate`) or compared after the fact.
     log_dir : str or None
         TensorBoard folder; defaults to ``out_dir/tb``.
     flow_source : str
@@ -226,6 +231,7 @@ class TrainConfig:
     out_dir: str = "runs/im2contact"
     checkpoint_name: str = "best.pt"
     metrics_name: str = "metrics.json"
+    last_checkpoint_name: str | None = "last.pt"
     log_dir: str | None = None
     flow_source: str = "dis_depth"
     progress: bool = True
@@ -248,6 +254,14 @@ class TrainConfig:
         if self.lr_schedule not in ("cosine", "constant"):
             raise ValueError(
                 f"TrainConfig.lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}"
+            )
+        if self.last_checkpoint_name is not None and self.last_checkpoint_name in (
+            self.checkpoint_name,
+            self.metrics_name,
+        ):
+            raise ValueError(
+                f"TrainConfig.last_checkpoint_name {self.last_checkpoint_name!r} would overwrite "
+                "the best checkpoint or the metrics file"
             )
         if self.patience < 0 or self.num_workers < 0:
             raise ValueError("TrainConfig.patience and num_workers must be >= 0")
@@ -843,6 +857,7 @@ def _train(
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / cfg.checkpoint_name
+    last_path = out_dir / cfg.last_checkpoint_name if cfg.last_checkpoint_name else None
     metrics_path = out_dir / cfg.metrics_name
     log_dir = Path(cfg.log_dir) if cfg.log_dir else out_dir / "tb"
     from torch.utils.tensorboard import SummaryWriter
@@ -851,6 +866,7 @@ def _train(
 
     result: dict[str, Any] = {
         "checkpoint": str(ckpt_path),
+        "last_checkpoint": str(last_path) if last_path else None,
         "metrics_file": str(metrics_path),
         "log_dir": str(log_dir),
         "model_name": mcfg.name,
@@ -872,7 +888,7 @@ def _train(
         result["world_size"] = ctx.world_size
         result["global_batch_size"] = cfg.batch_size * ctx.world_size
 
-    def train_info() -> dict[str, Any]:
+    def train_info(weights_epoch: int | None = None) -> dict[str, Any]:
         keep = (
             "model_name",
             "train_frames",
@@ -889,6 +905,8 @@ def _train(
             "val_episodes",
         )
         info = {k: result[k] for k in keep if k in result}
+        # Which epoch's weights the checkpoint holds (the best one unless said otherwise).
+        info["weights_epoch"] = weights_epoch if weights_epoch else result["best_epoch"]
         info["flow_source"] = result.get("flow_source") or cfg.flow_source
         if result.get("flow_preset"):
             info["flow_preset"] = result["flow_preset"]
@@ -980,6 +998,8 @@ def _train(
                     save_checkpoint(ckpt_path, net, mcfg, norm, train_info())
             else:
                 bad_epochs += 1
+            if main_rank and last_path is not None:
+                save_checkpoint(last_path, net, mcfg, norm, train_info(weights_epoch=epoch))
             stop = bool(cfg.patience and val is not None and bad_epochs >= cfg.patience)
             if ctx.enabled:  # every rank takes rank 0's decision
                 stop = pdist.broadcast_object(stop)
@@ -1008,6 +1028,8 @@ def _train(
     result["elapsed_s"] = time.perf_counter() - t_start
     if main_rank:
         save_checkpoint(ckpt_path, best_state, mcfg, norm, train_info())
+        if last_path is not None:
+            save_checkpoint(last_path, net, mcfg, norm, train_info(result["epochs_run"]))
         write_json(metrics_path, result)
     if dump_weights is not None:
         Path(dump_weights).mkdir(parents=True, exist_ok=True)

@@ -89,7 +89,7 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path: Path) -> None:
     assert w0.keys() == w1.keys() and any("running_mean" in k for k in w0)
     for k in w0:  # parameters and BatchNorm buffers
         assert torch.equal(w0[k], w1[k]), k
-    assert sorted(p.name for p in out.glob("*.pt")) == ["best.pt"]  # rank 0 only
+    assert sorted(p.name for p in out.glob("*.pt")) == ["best.pt", "last.pt"]  # rank 0 only
     assert len(list((out / "tb").glob("events.out.tfevents.*"))) == 1
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["world_size"] == 2 and metrics["epochs_run"] == 2

@@ -166,6 +166,23 @@ def test_checkpoint_holds_training_info_and_reproduces_val_metrics(trained):
     assert val["tp"] + val["fn"] == result["best"]["tp"] + result["best"]["fn"]
 
 
+def test_last_checkpoint_holds_the_last_epoch(trained):
+    result, out, val_set = trained
+    assert result["last_checkpoint"] == str(out / "last.pt")
+    last = load_checkpoint(out / "last.pt")
+    assert last.train_info["weights_epoch"] == 2
+    assert last.train_info["best_epoch"] == result["best_epoch"]
+    assert load_checkpoint(out / "best.pt").train_info["weights_epoch"] == result["best_epoch"]
+    val = evaluate(last.build_model(), last.normalization, val_set, batch_size=16)
+    assert val["loss"] == pytest.approx(result["history"][-1]["val"]["loss"], rel=1e-4)
+
+
+def test_last_checkpoint_name_may_not_overwrite_the_best():
+    with pytest.raises(ValueError, match="last_checkpoint_name"):
+        TrainConfig(last_checkpoint_name="best.pt")
+    assert TrainConfig(last_checkpoint_name=None).last_checkpoint_name is None
+
+
 def test_normalization_encodes_no_return_and_scales_flow():
     norm = Normalization(depth_mean=1.0, depth_std=0.5, flow_scale=2.0, invalid_value=0.0)
     d = torch.tensor([0.0, 1.0, 1.5, 0.5])
