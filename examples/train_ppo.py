@@ -124,6 +124,8 @@ def evaluate(
         "success_rate": float(np.mean(successes)),
         "mean_return": float(np.mean(returns)),
         "seeds": seeds,
+        # Per seed, so that runs evaluated on the same seeds can be compared pairwise.
+        "successes": successes,
     }
 
 
@@ -150,6 +152,7 @@ def evaluate_saved(args, out: Path) -> dict:
     result = evaluate(model, stats, args, args.eval_episodes, video)
     mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
+    result["successes_mean_action"] = mean_action["successes"]
     path = out / "eval.json"
     previous = json.loads(path.read_text()) if path.is_file() else {}
     keep = ("timesteps", "n_envs", "train_seconds")
@@ -238,6 +241,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = evaluate(model, venv, args, args.eval_episodes, video)
     mean_action = evaluate(model, venv, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
+    result["successes_mean_action"] = mean_action["successes"]
     result.update(
         task=args.task,
         contact=args.contact,

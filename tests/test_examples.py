@@ -30,6 +30,9 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path):
     saved = json.loads((tmp_path / "eval.json").read_text())
     assert saved["episodes"] == 1 and 0.0 <= saved["success_rate"] <= 1.0
     assert saved["success_rate"] == result["success_rate"]
+    for key in ("successes", "successes_mean_action"):  # one per held-out seed
+        assert len(saved[key]) == len(saved["seeds"]) == 1
+    assert float(saved["successes"][0]) == saved["success_rate"]
     again = train_ppo.main(
         ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
