@@ -97,7 +97,7 @@ def collect_outputs(
     progress: bool = False,
 ) -> NetworkOutputs:
     """Run ``net`` once over ``data`` (a :class:`perception.data.ContactFrameDataset`)."""
-    from perception.train import _batch_inputs, _gt_list, make_loader
+    from perception.train import _batch_inputs, _gt_list, crop_logits, make_loader
 
     loader = make_loader(data, batch_size, shuffle=False, num_workers=0)
     logits, windows, gts = [], [], []
@@ -108,15 +108,8 @@ def collect_outputs(
             for batch in tqdm(loader, desc="calibration frames", disable=not progress):
                 inputs = _batch_inputs(batch, net.config, norm, torch.device("cpu"))
                 # The logits only: no loss, no target crops (train._forward_loss makes both).
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                    out, win = net.forward_crop(
-                        inputs["depth"],
-                        ee_uv=inputs["ee_uv"],
-                        flow=inputs["flow"],
-                        obj_ref=inputs["obj_ref"],
-                        windows=inputs.get("windows"),
-                    )
-                logits.append(out[:, 0].float().numpy())
+                out, win = crop_logits(net, inputs, bf16)
+                logits.append(out[:, 0].numpy())
                 windows.append(win.numpy())
                 gts.extend(_gt_list(batch))
     finally:

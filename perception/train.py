@@ -409,14 +409,10 @@ def _batch_inputs(
     )
 
 
-def _forward_loss(
-    model: Im2ContactNet,
-    inputs: Mapping[str, torch.Tensor | None],
-    target: torch.Tensor,
-    pos_weight: torch.Tensor,
-    bf16: bool,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """BCE on the network's region (crop or full frame); returns (loss, crop logits, windows)."""
+def crop_logits(
+    model: Im2ContactNet, inputs: Mapping[str, torch.Tensor | None], bf16: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The network's float32 logits on its region (crop or full frame) and the windows."""
     dev = inputs["depth"].device.type
     with torch.autocast(dev, dtype=torch.bfloat16, enabled=bf16):
         logits, windows = model.forward_crop(
@@ -426,7 +422,18 @@ def _forward_loss(
             obj_ref=inputs["obj_ref"],
             windows=inputs.get("windows"),
         )
-    logits = logits.float()
+    return logits.float(), windows
+
+
+def _forward_loss(
+    model: Im2ContactNet,
+    inputs: Mapping[str, torch.Tensor | None],
+    target: torch.Tensor,
+    pos_weight: torch.Tensor,
+    bf16: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """BCE on the network's region (crop or full frame); returns (loss, crop logits, windows)."""
+    logits, windows = crop_logits(model, inputs, bf16)
     if model.config.crop and inputs.get("windows") is None:
         target = gather_crops(target, windows, model.config.crop_size)
     loss = F.binary_cross_entropy_with_logits(logits, target.float(), pos_weight=pos_weight)
