@@ -1,8 +1,25 @@
 """Ground-truth extrinsic contacts of the held object: extraction, projection, heatmaps.
 
-An *extrinsic* contact is any active MuJoCo contact between the held object's geom and a
-geom that does not belong to the robot (the collision bitmasks already keep the held
-object from touching the robot, so gripper contacts never appear here).
+An *extrinsic* contact is a contact between the held object's geom and a geom that does
+not belong to the robot (the collision bitmasks already keep the held object from touching
+the robot, so gripper contacts never appear here): every active MuJoCo contact, and, for
+partners the held object does not touch this instant, every point where the two surfaces
+are at most a *contact tolerance* apart (``EnvConfig.contact_tolerance``, 1 mm by default).
+
+Why a tolerance: MuJoCo's soft contacts chatter at the physics step. Under the OU
+exploration policy a held object resting on the table lifts by a fraction of a millimetre
+and lands again every few 2 ms steps (median run of touching steps: 3), so whether the last
+physics step of a frame touches is close to a coin flip: with touching contacts only, a
+10 Hz frame reports contact in 63% of the frames whose interval had one, and half of all
+contact runs last a single frame. Within 1 mm the same contacts are sustained (median run
+280 ms, 4% single-frame runs). No camera resolves a 1 mm gap, so the tolerance is what
+makes the label a function of what the image shows.
+
+The near contacts come from MuJoCo's own collision detection run on a scratch ``mjData``
+with the held geom's margin raised to the tolerance: the simulated physics never sees the
+margin (a margin moves where MuJoCo's contact force starts, so it is not set on the model
+that is stepped), near contacts have the full contact manifold of the pair (a box lying
+flat reports its corners either way), and their force is 0.
 """
 
 from __future__ import annotations
@@ -126,6 +143,22 @@ def geom_kinds(
     return kinds, names
 
 
+def _collision_partners(model: mujoco.MjModel, held_geoms: np.ndarray) -> list[tuple[int, int]]:
+    """(held geom, other geom) pairs that the collision bitmasks let touch, robot excluded."""
+    root = model.body_rootid
+    pairs = []
+    for h in held_geoms:
+        robot_root = root[model.geom_bodyid[h]]
+        for g in range(model.ngeom):
+            if root[model.geom_bodyid[g]] == robot_root:
+                continue
+            if (model.geom_contype[g] & model.geom_conaffinity[h]) or (
+                model.geom_contype[h] & model.geom_conaffinity[g]
+            ):
+                pairs.append((int(h), g))
+    return pairs
+
+
 class ContactExtractor:
     """Pulls the held object's extrinsic contacts out of ``mjData`` each frame."""
 
@@ -136,13 +169,21 @@ class ContactExtractor:
         kinds: np.ndarray,
         names: np.ndarray,
         max_penetration_gap: float = 1e-4,
+        tolerance: float = 0.0,
     ):
+        if not np.isfinite(tolerance) or tolerance < 0:
+            raise ValueError(f"contact tolerance must be a distance >= 0 m, got {tolerance}")
         self.model = model
         self.held = np.zeros(model.ngeom, dtype=bool)
-        self.held[np.asarray(held_geoms, int)] = True
+        self.held_geoms = np.asarray(held_geoms, int)
+        self.held[self.held_geoms] = True
         self.kinds, self.names = kinds, names
         self.gap = max_penetration_gap
+        self.tolerance = float(tolerance)
         self._force = np.zeros(6)
+        self._scratch = mujoco.MjData(model) if self.tolerance > 0 else None
+        self._partners = _collision_partners(model, self.held_geoms) if self._scratch else []
+        self._fromto = np.zeros(6)
 
     def extract(
         self,
@@ -153,39 +194,23 @@ class ContactExtractor:
         visibility_tol: float = 0.01,
     ) -> ContactSet:
         """Contacts of this frame; ``depth_image`` (metres) decides occlusion."""
-        n = data.ncon
-        if n == 0:
-            return ContactSet.empty()
-        con = data.contact
-        geom = con.geom[:n]
-        is_held = self.held[geom]
-        rows = np.flatnonzero(
-            (is_held[:, 0] ^ is_held[:, 1])
-            & (con.dist[:n] <= self.gap)
-            & (con.efc_address[:n] >= 0)
+        touching = self._touching(data)
+        parts = [touching]
+        if self._scratch is not None:
+            parts.append(self._near(data, touching_partners=touching[2]))
+        pos, normal, partner_geom, f_n, f_t = (
+            np.concatenate([part[i] for part in parts]) for i in range(5)
         )
-        if rows.size == 0:
+        if pos.shape[0] == 0:
             return ContactSet.empty()
-        pos = con.pos[rows].copy()
-        frame_normal = con.frame[rows, :3]
-        held_second = is_held[rows, 1]
-        # MuJoCo's normal points from geom1 to geom2; flip it so it points into the held one.
-        normal = np.where(held_second[:, None], frame_normal, -frame_normal)
-        partner_geom = np.where(held_second, geom[rows, 0], geom[rows, 1])
-        f_n = np.empty(rows.size)
-        f_t = np.empty(rows.size)
-        for k, i in enumerate(rows):
-            mujoco.mj_contactForce(self.model, data, int(i), self._force)
-            f_n[k] = self._force[0]
-            f_t[k] = np.hypot(self._force[1], self._force[2])
         uv, z = project(pos, K, T_cam_world)
         if depth_image is None:
             h = w = 0
-            inside = np.zeros(rows.size, bool)
+            inside = np.zeros(len(pos), bool)
         else:
             h, w = depth_image.shape
             inside = in_image(uv, w, h) & (z > 0)
-        visible = np.zeros(rows.size, dtype=bool)
+        visible = np.zeros(len(pos), dtype=bool)
         if inside.any():
             iu = np.clip(np.rint(uv[inside, 0]).astype(int), 0, w - 1)
             iv = np.clip(np.rint(uv[inside, 1]).astype(int), 0, h - 1)
@@ -203,6 +228,80 @@ class ContactExtractor:
             partner=self.names[partner_geom],
             partner_kind=self.kinds[partner_geom],
         )
+
+    def _rows(self, data: mujoco.MjData, max_dist: float, active_only: bool) -> tuple:
+        """Held-object rows of ``data.contact`` with dist <= ``max_dist``: (rows, pos,
+        normal into the held object, partner geom)."""
+        n = data.ncon
+        con = data.contact
+        geom = con.geom[:n]
+        is_held = self.held[geom]
+        keep = (is_held[:, 0] ^ is_held[:, 1]) & (con.dist[:n] <= max_dist)
+        if active_only:
+            keep &= con.efc_address[:n] >= 0
+        rows = np.flatnonzero(keep)
+        held_second = is_held[rows, 1]
+        # MuJoCo's normal points from geom1 to geom2; flip it so it points into the held one.
+        frame_normal = con.frame[rows, :3].reshape(-1, 3)
+        normal = np.where(held_second[:, None], frame_normal, -frame_normal)
+        partner = np.where(held_second, geom[rows, 0], geom[rows, 1]).astype(int)
+        return rows, con.pos[rows].reshape(-1, 3).copy(), normal, partner
+
+    def _touching(self, data: mujoco.MjData) -> tuple:
+        """Active contacts of the stepped ``data``, with their forces."""
+        rows, pos, normal, partner = self._rows(data, self.gap, active_only=True)
+        f_n = np.empty(rows.size)
+        f_t = np.empty(rows.size)
+        for k, i in enumerate(rows):
+            mujoco.mj_contactForce(self.model, data, int(i), self._force)
+            f_n[k] = self._force[0]
+            f_t[k] = np.hypot(self._force[1], self._force[2])
+        return pos, normal, partner, f_n, f_t
+
+    def _near(self, data: mujoco.MjData, touching_partners: np.ndarray) -> tuple:
+        """Contacts within the tolerance of partners not touched now, force 0.
+
+        Collision detection runs on a scratch copy of the pose with the held geoms' margin
+        raised for that one call, so the stepped model and data are left as they were.
+        """
+        m, s, idx = self.model, self._scratch, self.held_geoms
+        s.qpos[:] = data.qpos
+        s.mocap_pos[:] = data.mocap_pos
+        s.mocap_quat[:] = data.mocap_quat
+        saved = m.geom_margin[idx].copy()
+        try:
+            m.geom_margin[idx] = self.tolerance
+            mujoco.mj_kinematics(m, s)
+            mujoco.mj_collision(m, s)
+        finally:
+            m.geom_margin[idx] = saved
+        _, pos, normal, partner = self._rows(s, self.tolerance, active_only=False)
+        fresh = ~np.isin(partner, touching_partners)
+        pos, normal, partner = pos[fresh], normal[fresh], partner[fresh]
+        # MuJoCo's box-box collider misses some pairs a few 0.1 mm apart; the distance query
+        # finds them (one nearest point per pair, as a separated pair has no manifold).
+        seen = set(touching_partners.tolist()) | set(partner.tolist())
+        extra_pos, extra_normal, extra_partner = [], [], []
+        for held, other in self._partners:
+            if other in seen:
+                continue
+            dist = mujoco.mj_geomDistance(m, s, held, other, self.tolerance, self._fromto)
+            if dist >= self.tolerance:  # it returns distmax when farther
+                continue
+            on_held, on_other = self._fromto[:3], self._fromto[3:]
+            direction = on_held - on_other
+            if np.linalg.norm(direction) < 1e-9:
+                direction = s.geom_xpos[held] - s.geom_xpos[other]
+            extra_pos.append((on_held + on_other) / 2)
+            extra_normal.append(direction / max(np.linalg.norm(direction), 1e-12))
+            extra_partner.append(other)
+            seen.add(other)
+        if extra_partner:
+            pos = np.concatenate([pos, np.array(extra_pos)])
+            normal = np.concatenate([normal, np.array(extra_normal)])
+            partner = np.concatenate([partner, np.array(extra_partner, int)])
+        zeros = np.zeros(len(partner))
+        return pos, normal, partner, zeros, zeros
 
 
 def contact_map(contacts: ContactSet, height: int, width: int, occluded: bool = True) -> np.ndarray:

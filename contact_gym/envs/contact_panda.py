@@ -82,6 +82,13 @@ class EnvConfig:
         base: radius (m), angle from the x axis (rad), height above the table (m).
     heatmap_sigma:
         Standard deviation of the Gaussian blur of the contact map, px.
+    contact_tolerance:
+        Besides the touching contacts, report the held object's contacts with a partner it
+        does not touch this instant where the surfaces are at most this far apart, m
+        (force 0). MuJoCo contacts chatter at the 2 ms physics step (the object lifts by a
+        fraction of a millimetre and lands again), so with 0 whether a frame shows contact
+        is close to random; 1 mm, below what the camera resolves, makes contacts
+        sustained (see :mod:`contact_gym.contacts`). The physics does not depend on it.
     visibility_tol:
         A contact is occluded when the rendered depth at its pixel is nearer than its own
         depth by more than this, m.
@@ -109,6 +116,7 @@ class EnvConfig:
     start_angle: tuple[float, float] = (-0.6, 0.6)
     start_height: tuple[float, float] = (0.3, 0.45)
     heatmap_sigma: float = 2.0
+    contact_tolerance: float = 0.001
     visibility_tol: float = 0.01
     settle_retries: int = 5
     start_tolerance: float = 0.005
@@ -122,6 +130,10 @@ class EnvConfig:
             raise ValueError("control_hz must be a positive integer multiple of frame_hz")
         if self.episode_seconds <= 0:
             raise ValueError("episode_seconds must be positive")
+        if not np.isfinite(self.contact_tolerance) or not 0 <= self.contact_tolerance <= 0.01:
+            raise ValueError(
+                f"contact_tolerance must be in [0, 0.01] m, got {self.contact_tolerance}"
+            )
         if self.depth_noise is not None:
             from contact_gym.noise import DepthNoiseConfig
 
@@ -261,7 +273,13 @@ class ContactPandaEnv(gym.Env):
             robot_bodies=set(robot.robot_body_ids(self.model).tolist()),
             fixture_bodies=self._fixture_bodies(),
         )
-        self.extractor = con.ContactExtractor(self.model, [self.info_ids.held_geom], kinds, names)
+        self.extractor = con.ContactExtractor(
+            self.model,
+            [self.info_ids.held_geom],
+            kinds,
+            names,
+            tolerance=self.cfg.contact_tolerance,
+        )
         self.controller = control.ImpedanceController(
             self.model, self.index, self.info_ids.target_mocap, self.impedance_cfg
         )
