@@ -47,7 +47,9 @@ from perception.model import Im2ContactNet
 log = logging.getLogger(__name__)
 
 #: Logit offsets tried by default (a probability of 0.01 moves to 0.0056-0.044).
-DEFAULT_OFFSETS: tuple[float, ...] = tuple(round(-1.5 + 0.1 * i, 1) for i in range(21))
+# -4 to +1 in steps of 0.25: models trained on 1 mm contact labels chose -2.25 (-1.5, the end of
+# an earlier -1.5..0.5 range, left 0.06 of F1 on the table).
+DEFAULT_OFFSETS: tuple[float, ...] = tuple(round(-4.0 + 0.25 * i, 2) for i in range(21))
 
 
 @dataclass
@@ -252,7 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=float,
         nargs="+",
         default=list(DEFAULT_OFFSETS),
-        help="logit offsets to try (default -1.5 to 0.5 in steps of 0.1)",
+        help="logit offsets to try (default -4 to 1 in steps of 0.25)",
     )
     p.add_argument(
         "--depth-noise",

@@ -47,7 +47,14 @@ if __name__ == "__main__":
 import torch  # noqa: E402
 
 from perception.model import ABLATIONS  # noqa: E402
-from perception.train import TrainConfig, _json_safe, add_train_arguments, config_from_args, train  # noqa: E402
+from perception.train import (  # noqa: E402
+    TrainConfig,
+    _json_safe,
+    add_train_arguments,
+    config_from_args,
+    train,
+    write_json,
+)
 
 __all__ = ["main", "ensure_data", "default_out", "bf16_supported"]
 
@@ -63,6 +70,10 @@ DEFAULTS = TrainConfig(
     max_val_frames=1500,
     model_overrides={"base_channels": 8},
 )
+
+
+# Episodes generated beyond --episodes to fit the output offset on (perception.calibrate).
+DEFAULT_CALIBRATION_EPISODES = 30
 
 
 def default_out() -> Path:
@@ -159,6 +170,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="generation worker processes",
     )
     p.add_argument("--data-seed", type=int, default=0, help="base seed of the generated data")
+    p.add_argument(
+        "--calibration-episodes",
+        type=int,
+        default=DEFAULT_CALIBRATION_EPISODES,
+        help="generate this many episodes more, train without them, and fit the output offset "
+        "of the best checkpoint on them (perception.calibrate); 0: no calibration",
+    )
     p.add_argument("--model", default="im2contact", help=f"one of {list(ABLATIONS)}")
     p.add_argument("--out", default=None, help=f"checkpoint path (default {default_out()})")
     p.add_argument("--log-dir", default="runs/pretrain/tb", help="TensorBoard folder")
@@ -177,10 +195,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.bf16 is None:
         args.bf16 = bf16_supported()
     out = Path(args.out) if args.out else default_out()
+    if args.calibration_episodes < 0 or args.episodes < 1:
+        print("error: --episodes must be >= 1 and --calibration-episodes >= 0", file=sys.stderr)
+        raise SystemExit(2)
     try:
         ensure_data(
             args.data,
-            episodes=args.episodes,
+            episodes=args.episodes + args.calibration_episodes,
             frames_per_episode=args.frames_per_episode,
             width=args.width,
             height=args.height,
@@ -204,9 +225,24 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         else f"{out.stem}_last{out.suffix}",
         log_dir=args.log_dir,
         seed=args.seed,
+        # The calibration episodes (the last ones) neither train nor validate the model.
+        episodes=list(range(args.episodes)) if args.calibration_episodes else None,
     )
     log.info("training %s (bf16=%s, threads=%s) -> %s", args.model, cfg.bf16, cfg.threads, out)
     result = train(cfg)
+    calibration = None
+    if args.calibration_episodes:
+        from perception.calibrate import calibrate_checkpoint
+
+        episodes = range(args.episodes, args.episodes + args.calibration_episodes)
+        log.info("calibrating %s on episodes %d-%d", out, episodes[0], episodes[-1])
+        _, cal = calibrate_checkpoint(
+            out, str(args.data), list(episodes), out, bf16=cfg.bf16, progress=not args.no_progress
+        )
+        best_cal = cal.table[cal.offset]
+        calibration = {"offset": cal.offset, "frames": cal.frames, "f1": best_cal["f1"]}
+        result["calibration"] = {**cal.to_dict(), "episodes": list(episodes)}
+        write_json(result["metrics_file"], result)
     best = result["best"] or {}
     summary = {
         "checkpoint": str(out),
@@ -216,6 +252,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "epochs_run": result["epochs_run"],
         "val": {k: best.get(k) for k in ("precision", "recall", "f1", "avg_tp_distance_px")},
         "minutes": round(result["elapsed_s"] / 60.0, 1),
+        "calibration": calibration,
     }
     print(json.dumps(_json_safe(summary), indent=2))
     return result

@@ -61,6 +61,7 @@ from tqdm.auto import tqdm  # noqa: E402
 
 import contact_gym  # noqa: E402
 from perception import distributed as pdist  # noqa: E402
+from perception.calibrate import DEFAULT_OFFSETS, NetworkOutputs, fit_output_offset  # noqa: E402
 from perception.checkpoint import Normalization, model_inputs, save_checkpoint  # noqa: E402
 from perception.metrics import ContactMetrics, MetricsConfig, nms  # noqa: E402
 from perception.model import (  # noqa: E402
@@ -85,6 +86,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+SELECT_BY = ("f1", "calibrated_f1")
 
 
 @dataclass
@@ -128,11 +132,23 @@ class TrainConfig:
         ``pos_weight`` of ``BCEWithLogits``: weight of the positive (contact) part of each
         pixel's loss; 1.0 is plain BCE as in the paper, > 1 counters the sparsity of contacts.
     patience : int
-        Early stopping: stop after this many epochs without a validation-F1 improvement of more
-        than ``min_delta`` (an equal F1 with a lower validation loss also counts as an
-        improvement); 0 disables early stopping. The best epoch by the same rule is saved.
+        Early stopping: stop after this many epochs without an improvement of the validation
+        F1 named by ``select_by`` of more than ``min_delta`` (an equal F1 with a lower
+        validation loss also counts as an improvement); 0 disables early stopping. The best
+        epoch by the same rule is saved.
     min_delta : float
         Minimum F1 improvement that counts.
+    select_by : str
+        Which validation F1 early stopping and the best checkpoint follow: ``"f1"`` (the
+        paper's metric at the fixed NMS threshold 0.01) or ``"calibrated_f1"`` (the best F1
+        over the logit offsets ``calibration_offsets``, i.e. with the threshold moved to the
+        epoch's best operating point; :mod:`perception.calibrate`). Where the fixed threshold
+        falls swings from epoch to epoch, so the fixed-threshold F1 can prefer an early epoch
+        whose best operating point is far worse (measured: epoch 1 of the shipped recipe on
+        1 mm contact labels, calibrated F1 0.29, over epoch 5, 0.42). The saved weights are
+        not shifted: calibrate them on episodes of their own before scoring.
+    calibration_offsets : tuple of float
+        Logit offsets tried for ``"calibrated_f1"``.
     val_fraction : float
         Fraction of the episodes held out for validation (whole episodes).
     split_seed : int
@@ -212,6 +228,8 @@ class TrainConfig:
     pos_weight: float = 1.0
     patience: int = 5
     min_delta: float = 0.0
+    select_by: str = "f1"
+    calibration_offsets: tuple[float, ...] = DEFAULT_OFFSETS
     val_fraction: float = 0.1
     split_seed: int = 0
     episodes: list[int] | None = None
@@ -262,6 +280,18 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.last_checkpoint_name {self.last_checkpoint_name!r} would overwrite "
                 "the best checkpoint or the metrics file"
+            )
+        if self.select_by not in SELECT_BY:
+            raise ValueError(
+                f"TrainConfig.select_by must be one of {SELECT_BY}, got {self.select_by!r}"
+            )
+        if self.select_by == "calibrated_f1" and (
+            not self.calibration_offsets
+            or not all(math.isfinite(float(b)) for b in self.calibration_offsets)
+        ):
+            raise ValueError(
+                "TrainConfig.calibration_offsets must be finite logit offsets, got "
+                f"{self.calibration_offsets!r}"
             )
         if self.patience < 0 or self.num_workers < 0:
             raise ValueError("TrainConfig.patience and num_workers must be >= 0")
@@ -556,13 +586,21 @@ def evaluate(
     progress: bool = False,
     desc: str = "val",
     on_frame: Callable[[np.ndarray, np.ndarray, int, int], None] | None = None,
+    calibration_offsets: Sequence[float] | None = None,
 ) -> dict[str, float | int]:
     """Paper metrics of ``model`` on a dataset (or loader), on full-frame probability maps.
 
     Returns :meth:`ContactMetrics.compute`'s dict plus ``loss`` (the training BCE on the
     network's region, mean over frames). ``on_frame(peaks_uv, gt_uv, episode, frame)``, if
     given, sees every frame's NMS peaks (those the metrics scored) and ground-truth pixels.
+    With ``calibration_offsets`` it also scores ``sigmoid(logit + b)`` for each offset ``b``
+    and adds the best one's ``calibrated_f1``, ``calibrated_precision``,
+    ``calibrated_recall`` and ``calibrated_offset`` (fitted on these frames: a model
+    selection signal, not a test score).
     """
+    kept_logits: list[np.ndarray] = []
+    kept_windows: list[np.ndarray] = []
+    kept_gt: list[np.ndarray] = []
     device = torch.device(device)
     loader = (
         data
@@ -581,11 +619,20 @@ def evaluate(
                 model, inputs, batch["target"].to(device), pw, bf16
             )
             prob = torch.sigmoid(logits)
+            gts = _gt_list(batch)
+            if calibration_offsets is not None:
+                kept_logits.append(logits[:, 0].float().cpu().numpy())
+                kept_windows.append(
+                    windows.cpu().numpy()
+                    if model.config.crop
+                    else np.zeros((logits.shape[0], 2), dtype=int)
+                )
+                kept_gt.extend(gts)
             if model.config.crop:
                 prob = paste(prob, windows, model.config.image_size, fill=0.0)
             prob_np = prob[:, 0].cpu().numpy()
             c = metrics.config
-            for i, (p, gt) in enumerate(zip(prob_np, _gt_list(batch), strict=True)):
+            for i, (p, gt) in enumerate(zip(prob_np, gts, strict=True)):
                 peaks, _ = nms(p, c.nms_threshold, c.nms_radius_px, c.max_peaks)
                 metrics.update_peaks(peaks, gt)
                 if on_frame is not None:
@@ -597,6 +644,14 @@ def evaluate(
         model.train(was_training)
     out = metrics.compute()
     out["loss"] = total / frames if frames else float("nan")
+    if calibration_offsets is not None and kept_logits:
+        outputs = NetworkOutputs(np.concatenate(kept_logits), np.concatenate(kept_windows), kept_gt)
+        cal = fit_output_offset(outputs, calibration_offsets, metrics.config)
+        best = cal.table[cal.offset]
+        out["calibrated_f1"] = best["f1"]
+        out["calibrated_precision"] = best["precision"]
+        out["calibrated_recall"] = best["recall"]
+        out["calibrated_offset"] = cal.offset
     return out
 
 
@@ -965,6 +1020,9 @@ def _train(
                     device=device,
                     progress=show,
                     desc=f"val {epoch}",
+                    calibration_offsets=(
+                        cfg.calibration_offsets if cfg.select_by == "calibrated_f1" else None
+                    ),
                 )
             if ctx.enabled and val_loader is not None:
                 val = pdist.broadcast_object(val)
@@ -981,22 +1039,31 @@ def _train(
             writer.add_scalar("train/loss", train_loss, epoch)
             writer.add_scalar("train/lr", entry["lr"], epoch)
             if val is not None:
-                for key in ("loss", "precision", "recall", "f1", "avg_tp_distance_px"):
-                    if math.isfinite(val[key]):
+                for key in (
+                    "loss",
+                    "precision",
+                    "recall",
+                    "f1",
+                    "avg_tp_distance_px",
+                    "calibrated_f1",
+                    "calibrated_offset",
+                ):
+                    if key in val and math.isfinite(val[key]):
                         writer.add_scalar(f"val/{key}", val[key], epoch)
             writer.flush()
 
+            score = None if val is None else val[cfg.select_by]
             improved = (
                 val is None
                 or best_state is None
-                or val["f1"] > best_f1 + cfg.min_delta
+                or score > best_f1 + cfg.min_delta
                 # An F1 tie (e.g. 0 while the model still predicts only background) is broken
                 # by the validation loss, so that early stopping does not fire on a plateau.
-                or (val["f1"] >= best_f1 and val["loss"] < best_loss)
+                or (score >= best_f1 and val["loss"] < best_loss)
             )
             if improved:
                 if val is not None:
-                    best_f1, best_loss = val["f1"], val["loss"]
+                    best_f1, best_loss = score, val["loss"]
                 bad_epochs = 0
                 result["best_epoch"] = epoch
                 result["best"] = val
@@ -1015,8 +1082,13 @@ def _train(
                 msg += (
                     f", val loss {val['loss']:.5f} P {val['precision']:.3f} "
                     f"R {val['recall']:.3f} F1 {val['f1']:.3f}"
-                    f"{' *' if improved else ''}"
                 )
+                if "calibrated_f1" in val:
+                    msg += (
+                        f", calibrated F1 {val['calibrated_f1']:.3f} "
+                        f"(offset {val['calibrated_offset']:+.2f})"
+                    )
+                msg += f"{' *' if improved else ''}"
             msg += f" ({entry['epoch_s']:.1f} s)"
             result["elapsed_s"] = time.perf_counter() - t_start
             if main_rank:
@@ -1062,6 +1134,13 @@ def add_train_arguments(p: argparse.ArgumentParser, defaults: TrainConfig | None
     p.add_argument("--heatmap-sigma", type=float, default=d.heatmap_sigma)
     p.add_argument("--pos-weight", type=float, default=d.pos_weight)
     p.add_argument("--patience", type=int, default=d.patience)
+    p.add_argument(
+        "--select-by",
+        choices=SELECT_BY,
+        default=d.select_by,
+        help="validation F1 that early stopping and the best checkpoint follow: at the "
+        "paper's fixed NMS threshold, or at the epoch's best logit offset",
+    )
     p.add_argument("--val-fraction", type=float, default=d.val_fraction)
     p.add_argument("--num-workers", type=int, default=d.num_workers)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -1123,6 +1202,7 @@ def config_from_args(args: argparse.Namespace, **extra: Any) -> TrainConfig:
         heatmap_sigma=args.heatmap_sigma,
         pos_weight=args.pos_weight,
         patience=args.patience,
+        select_by=args.select_by,
         val_fraction=args.val_fraction,
         num_workers=args.num_workers,
         threads=args.threads,

@@ -585,3 +585,50 @@ def test_explicit_val_episodes_split() -> None:
     with pytest.raises(ValueError, match="no training episodes left"):
         _explicit_split(small, [2], [2], "d")
     assert TrainConfig(val_episodes=[1]).val_episodes == [1]
+
+
+def test_selection_by_calibrated_f1(tmp_path):
+    """select_by="calibrated_f1": every epoch records the best offset's F1, which the best
+    checkpoint follows, and that F1 is what calibrate's sweep gives on the same frames."""
+    from perception.calibrate import collect_outputs, fit_output_offset
+
+    offsets = (-3.0, -1.5, 0.0, 1.0)
+    cfg = TrainConfig(
+        model="im2contact",
+        model_overrides=SMALL,
+        epochs=3,
+        batch_size=8,
+        lr=3e-3,
+        patience=0,
+        select_by="calibrated_f1",
+        calibration_offsets=offsets,
+        out_dir=str(tmp_path),
+        progress=False,
+        norm_frames=16,
+        threads=1,
+    )
+    val_set = FakeContactDataset(16, seed=2)
+    result = train(cfg, train_set=FakeContactDataset(48, seed=1), val_set=val_set)
+    vals = [h["val"] for h in result["history"]]
+    for v in vals:
+        assert v["calibrated_offset"] in offsets
+        assert v["calibrated_f1"] >= v["f1"] - 1e-12 or 0.0 not in offsets
+    # The selection rule of train(), on the calibrated F1: better, or as good at a lower loss.
+    best_epoch, best_f1, best_loss = None, -1.0, float("inf")
+    for epoch, v in enumerate(vals, start=1):
+        f1 = v["calibrated_f1"]
+        if f1 > best_f1 or (f1 >= best_f1 and v["loss"] < best_loss):
+            best_epoch, best_f1, best_loss = epoch, f1, v["loss"]
+    assert result["best_epoch"] == best_epoch
+    assert result["best"]["calibrated_f1"] == best_f1
+    ckpt = load_checkpoint(tmp_path / "best.pt")
+    outputs = collect_outputs(ckpt.build_model(), ckpt.normalization, val_set)
+    cal = fit_output_offset(outputs, offsets)
+    assert cal.table[cal.offset]["f1"] == pytest.approx(result["best"]["calibrated_f1"], abs=1e-9)
+
+
+def test_select_by_is_validated():
+    with pytest.raises(ValueError, match="select_by"):
+        TrainConfig(select_by="loss")
+    with pytest.raises(ValueError, match="calibration_offsets"):
+        TrainConfig(select_by="calibrated_f1", calibration_offsets=())
