@@ -2,29 +2,36 @@
 
 Usage::
 
-    python -m perception.pretrain                      # defaults: ~45 min on a 2-core CPU
+    python -m perception.pretrain                      # defaults: ~1.5 h on a 2-core CPU
     python -m perception.pretrain --data data/im2contact_small --episodes 80 --epochs 6 \\
-        --model im2contact --out runs/small.pt             # a quicker, weaker model
+        --calibration-episodes 10 --out runs/small.pt     # a quicker, weaker model
 
 Steps:
 
 1. if ``--data`` has no complete ``manifest.json``, run :func:`perception.generate.main`
-   (``--episodes``, ``--frames-per-episode``, ``--width``, ``--height``, ``--gen-workers``);
-   an interrupted generation resumes when rerun. An existing complete dataset is used as is.
-2. :func:`perception.train.train` on it (held-out episodes for early stopping on F1).
+   for ``--episodes`` + ``--calibration-episodes`` episodes (``--frames-per-episode``,
+   ``--width``, ``--height``, ``--gen-workers``); an interrupted generation resumes when
+   rerun. An existing complete dataset is used as is.
+2. :func:`perception.train.train` on the first ``--episodes`` of it (a seeded share held
+   out for early stopping and the choice of the best epoch by calibrated F1).
 3. the best checkpoint is written to ``--out`` (default: the package's
    ``perception/weights/im2contact_small.pt``, which :meth:`Im2Contact.from_pretrained` loads by
    default) and the training metrics next to it (same name, ``.json``); TensorBoard logs go to
    ``--log-dir`` (default ``runs/pretrain/tb``).
+4. with ``--calibration-episodes`` (default 30) the output offset is fitted on the last
+   episodes, which neither trained nor validated the model (:mod:`perception.calibrate`), and
+   folded into the written checkpoint.
 
-The defaults are the recipe of the shipped weights: 300 episodes x 150 frames at 320 x 240,
-im2contact with ``base_channels=8``, a 1.25 px target blur, 10 epochs of 8,000 frames drawn
-anew each epoch, validation on 1,500 held-out frames, early stopping after 4 epochs without a
-better F1. On the 2-core CPU here: ~13 min of generation (56 frames/s with 2 workers), ~5 min
-to read the crops into memory once, then ~2.5 min per epoch (bfloat16 autocast, on by default
-where the CPU supports it natively). The shipped file was trained with ``--threads 1`` next
-to another run; other thread counts give slightly different weights. ``--episodes`` /
-``--epochs`` / ``--train-frames-per-epoch`` trade time for accuracy.
+The defaults are the settings of the shipped weights: 900 + 30 episodes x 150 frames at
+320 x 240, im2contact with ``base_channels=8``, a 1.25 px target blur, 16 epochs of 8,000
+frames drawn anew each epoch, validation on 1,500 held-out frames, selection and early
+stopping (patience 6) by calibrated validation F1. The shipped file was made with
+``perception.train`` and ``perception.calibrate`` and an explicit split (README); on the
+2-core CPU here: ~25 min of generation for 600 episodes (70 frames/s with 2 workers), ~12
+min to read the crops into memory once, then ~2 min per epoch with bfloat16 autocast (on by
+default where the CPU supports it natively), next to another training run with one thread
+each. Other thread counts give slightly different weights. ``--episodes`` / ``--epochs`` /
+``--train-frames-per-epoch`` trade time for accuracy.
 """
 
 from __future__ import annotations
@@ -61,9 +68,10 @@ __all__ = ["main", "ensure_data", "default_out", "bf16_supported"]
 log = logging.getLogger(__name__)
 
 DEFAULTS = TrainConfig(
-    epochs=10,
+    epochs=16,
     batch_size=16,
-    patience=4,
+    patience=6,
+    select_by="calibrated_f1",
     val_fraction=0.1,
     heatmap_sigma=1.25,
     train_frames_per_epoch=8000,
@@ -157,7 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Generate data (if missing) and train the shipped small im2contact model.",
     )
     p.add_argument("--data", default="data/im2contact_small", help="dataset folder")
-    p.add_argument("--episodes", type=int, default=300, help="episodes to generate")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=900,
+        help="episodes to generate for training and validation",
+    )
     p.add_argument(
         "--frames-per-episode", type=int, default=None, help="default: whole episodes (150)"
     )
