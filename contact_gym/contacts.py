@@ -10,16 +10,19 @@ Why a tolerance: MuJoCo's soft contacts chatter at the physics step. Under the O
 exploration policy a held object resting on the table lifts by a fraction of a millimetre
 and lands again every few 2 ms steps (median run of touching steps: 3), so whether the last
 physics step of a frame touches is close to a coin flip: with touching contacts only, a
-10 Hz frame reports contact in 63% of the frames whose interval had one, and half of all
-contact runs last a single frame. Within 1 mm the same contacts are sustained (median run
-280 ms, 4% single-frame runs). No camera resolves a 1 mm gap, so the tolerance is what
-makes the label a function of what the image shows.
+10 Hz frame reports contact in 63% of the frames whose interval had one (5 OU episodes).
+Within 1 mm of any partner the same episodes show sustained runs (median 280 ms). On the
+300 episodes of the first shipped training set the tolerance raises the frames with an
+in-image contact from 27.9% to 47.6% and cuts the one-frame contact runs from 50% to 26%
+(mean run 2.8 -> 7.6 frames). No camera resolves a 1 mm gap, so the tolerance is what makes
+the label a function of what the image shows.
 
 The near contacts come from MuJoCo's own collision detection run on a scratch ``mjData``
 with the held geom's margin raised to the tolerance: the simulated physics never sees the
 margin (a margin moves where MuJoCo's contact force starts, so it is not set on the model
 that is stepped), near contacts have the full contact manifold of the pair (a box lying
-flat reports its corners either way), and their force is 0.
+flat reports its corners either way), and their force is 0. The box-box collider misses some
+pairs a few 0.1 mm apart; those get one nearest point from ``mj_geomDistance``.
 """
 
 from __future__ import annotations
