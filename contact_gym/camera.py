@@ -44,6 +44,16 @@ class CameraConfig:
         rasterizer), ``"visual"`` its visual meshes. Objects are primitives either way.
     max_depth:
         Returns farther than this become 0 (no return), m.
+    msaa_samples:
+        Multisamples per pixel of the offscreen buffer. Depth does not depend on it (it
+        comes from a flat-colour pass and is not averaged: identical images measured);
+        RGB edges are smoother with 4, at ~3x the RGB render time on a CPU rasterizer.
+    curve_stacks:
+        Stacks of the tessellation MuJoCo draws spheres and the ends of capsules with
+        (MuJoCo's default 16). 8 moves 0.1% of the depth pixels of a scene by more than
+        0.1 mm (silhouette pixels of the robot's capsules) and takes ~25% off the depth
+        render time; the slices around the axis stay at MuJoCo's 28, since fewer move
+        whole cylinder silhouettes.
     """
 
     width: int = 320
@@ -54,8 +64,14 @@ class CameraConfig:
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     geometry: str = "collision"
     max_depth: float = 3.0
+    msaa_samples: int = 0
+    curve_stacks: int = 8
 
     def __post_init__(self) -> None:
+        if self.msaa_samples not in (0, 2, 4, 8, 16):
+            raise ValueError(f"msaa_samples must be 0, 2, 4, 8 or 16, got {self.msaa_samples}")
+        if not 2 <= self.curve_stacks <= 64:
+            raise ValueError(f"curve_stacks must be in 2..64, got {self.curve_stacks}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"camera image size must be positive, got {self.width}x{self.height}")
         if not 1.0 < self.fovy_deg < 179.0:

@@ -304,6 +304,8 @@ def build_base_spec(
     spec.visual.global_.offwidth = max(640, camera_cfg.width)
     spec.visual.global_.offheight = max(480, camera_cfg.height)
     spec.visual.quality.shadowsize = 0
+    spec.visual.quality.offsamples = camera_cfg.msaa_samples
+    spec.visual.quality.numstacks = camera_cfg.curve_stacks
     spec.visual.map.znear = 0.01
     spec.visual.map.zfar = 50.0
     add_table(spec, scene_cfg)

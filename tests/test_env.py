@@ -285,6 +285,26 @@ def test_depth_does_not_depend_on_rendering_rgb():
     depth_only.close()
 
 
+def test_depth_does_not_depend_on_multisampling():
+    """MSAA changes RGB edges only: the depth pass reads one sample, not an average."""
+    envs = [
+        ContactPandaEnv(camera_config=camera.CameraConfig(width=160, height=120, msaa_samples=s))
+        for s in (0, 4)
+    ]
+    obs = [e.reset(seed=5)[0] for e in envs]
+    action = np.zeros(envs[0].action_space.shape, np.float32)
+    action[0] = 0.5
+    for _ in range(3):
+        np.testing.assert_array_equal(obs[0]["depth"], obs[1]["depth"])
+        obs = [e.step(action)[0] for e in envs]
+    assert (obs[0]["depth"] > 0).mean() > 0.5
+    for e in envs:
+        e.close()
+    for bad in ({"msaa_samples": 3}, {"curve_stacks": 1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            camera.CameraConfig(**bad)
+
+
 def test_depth_noise_changes_only_the_sensed_depth():
     clean = ContactPandaEnv(width=160, height=120)
     noisy = ContactPandaEnv(width=160, height=120, env_config=EnvConfig(depth_noise="tof"))
