@@ -156,13 +156,16 @@ class DISFlow:
 
     Depth inputs are normalized with :func:`depth_to_uint8`; RGB inputs are converted with
     ``cv2.cvtColor(..., cv2.COLOR_RGB2GRAY)``. The cv2 object is created once and reused,
-    so one instance must not be called from several threads at once.
+    so one instance must not be called from several threads at once. In a stream of calls
+    ``(f0, f1), (f1, f2), ...`` the grey image of each frame is computed once: the last
+    ``curr`` and its grey image are kept and reused when the next ``prev`` equals it.
     """
 
     def __init__(self, config: DISFlowConfig | None = None) -> None:
         self.config = config if config is not None else DISFlowConfig()
         self.input_kind: str = self.config.input_kind
         self._dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[self.config.preset])
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (input copy, its grey)
 
     def __repr__(self) -> str:
         return f"DISFlow({self.config!r})"
@@ -175,7 +178,15 @@ class DISFlow:
 
     def __call__(self, prev: np.ndarray, curr: np.ndarray) -> np.ndarray:
         _validate_pair(prev, curr, self.input_kind)
-        flow = self._dis.calc(self.to_gray(prev), self.to_gray(curr), None)
+        last = self._last
+        # Compared by value, not identity: a caller may refill one buffer in place.
+        if last is not None and last[0].shape == prev.shape and np.array_equal(last[0], prev):
+            prev_gray = last[1]
+        else:
+            prev_gray = self.to_gray(prev)
+        curr_gray = self.to_gray(curr)
+        self._last = (np.array(curr, copy=True), curr_gray)
+        flow = self._dis.calc(prev_gray, curr_gray, None)
         return np.ascontiguousarray(flow, dtype=np.float32)
 
 

@@ -104,6 +104,29 @@ def test_dis_object_is_created_once() -> None:
     assert flow._dis is dis
 
 
+def test_stream_reuses_grey_only_of_an_equal_frame(monkeypatch) -> None:
+    a = (0.5 + 1.5 * _texture(0)).astype(np.float32)
+    frames = [a, _shift(a, *SHIFT), _shift(a, 2 * SHIFT[0], 2 * SHIFT[1]), a]
+    expected = [DISFlow()(p, c) for p, c in zip(frames[:-1], frames[1:], strict=True)]
+
+    streaming = DISFlow()
+    converted = []
+    to_gray = streaming.to_gray
+    monkeypatch.setattr(streaming, "to_gray", lambda img: converted.append(1) or to_gray(img))
+    buf = frames[0].copy()
+    got = []
+    for nxt in frames[1:]:
+        prev = buf.copy()
+        buf[...] = nxt  # a caller refilling one buffer in place: compared by value
+        got.append(streaming(prev, buf))
+    for g, e in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(g, e)
+    assert len(converted) == 1 + len(got)  # each frame converted once
+    # A pair that does not continue the stream is converted in full.
+    np.testing.assert_array_equal(streaming(frames[1], frames[0]), DISFlow()(frames[1], frames[0]))
+    assert len(converted) == 3 + len(got)
+
+
 def test_none_returns_zeros() -> None:
     prev, curr = _depth_pair()
     flow = make_flow("none")
