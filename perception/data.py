@@ -31,13 +31,14 @@ the previous image of frame 0's flow):
 dataset                    shape, dtype     content
 =========================  ===============  =================================================
 ``depth``                  (T,H,W) uint16   depth in mm, ``round(depth_m * 1000)`` clipped to
-                                            65535; 0 = no return. chunks (1,H,W), gzip 1,
-                                            shuffle
-``rgb`` (if enabled)       (T,H,W,3) uint8  RGB; chunks (1,H,W,3), gzip 1, shuffle
+                                            65535; 0 = no return. chunks (1,H,W), the
+                                            config's codec (zstd 1; gzip 1 + shuffle before
+                                            ``compression`` existed)
+``rgb`` (if enabled)       (T,H,W,3) uint8  RGB; chunks (1,H,W,3), the codec
 ``flow``                   (T,H,W,2) f16    ``(du, dv)`` px from the previous frame to this
                                             one (the flow kind of the config; zeros for
                                             ``"none"``), rounded to ``flow_quantum`` (1/64
-                                            px); chunks (1,H,W,2), gzip 1, shuffle
+                                            px); chunks (1,H,W,2), the codec
 ``ee_uv``                  (T,2) float32    EE pixel ``(u, v)``
 ``proprio``                (T,21) float32   ``obs["proprio"]``
 ``contact_offsets``        (T+1,) int64     contacts of frame t: rows
@@ -89,6 +90,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import h5py
+import hdf5plugin  # registers the zstd filter with HDF5: needed to read and write shards
 import numpy as np
 import torch
 
@@ -163,6 +165,10 @@ class GenerationAborted(RuntimeError):
 
 
 # --------------------------------------------------------------------------------- config
+# codec -> allowed compression_level range
+COMPRESSIONS: dict[str, tuple[int, int]] = {"zstd": (1, 22), "gzip": (0, 9), "none": (0, 9)}
+
+
 def _default_episode_frames() -> int:
     from contact_gym.envs.contact_panda import EnvConfig
 
@@ -193,8 +199,14 @@ class GenerationConfig:
         ``"dis_depth"``, ``"dis_rgb"`` (see :mod:`perception.flow`) or ``"none"`` (zeros).
     flow_preset:
         DIS preset, ``"ultrafast"``, ``"fast"`` or ``"medium"``.
+    compression:
+        Codec of the image datasets: ``"zstd"`` (HDF5 filter from ``hdf5plugin``; measured
+        here on depth + flow frames: 0.8 ms to write and 0.7 ms to read a frame, 54 kB),
+        ``"gzip"`` (with byte shuffle; built into HDF5, readable by any HDF5 tool: 1.8 /
+        1.7 ms, 57 kB; datasets written before this option are gzip) or ``"none"``
+        (0.4 / 0.4 ms, 461 kB).
     compression_level:
-        gzip level of the image datasets.
+        Level of the codec: gzip 0..9, zstd 1..22; ignored for ``"none"``.
     flow_quantum:
         The stored flow is rounded to multiples of this, px (0: no rounding beyond
         float16). The default 1/64 px is far below DIS's accuracy, exact in float16 below
@@ -217,6 +229,7 @@ class GenerationConfig:
     rgb: bool = False
     flow: str = "dis_depth"
     flow_preset: str = "fast"
+    compression: str = "zstd"
     compression_level: int = 1
     flow_quantum: float = 1.0 / 64.0
     size_range: tuple[float, float] | None = None
@@ -245,8 +258,16 @@ class GenerationConfig:
             raise ValueError(f"flow_preset must be one of {FLOW_PRESETS}, got {self.flow_preset!r}")
         if not (np.isfinite(self.flow_quantum) and 0 <= self.flow_quantum <= 1):
             raise ValueError(f"flow_quantum must be in [0, 1] px, got {self.flow_quantum}")
-        if not 0 <= self.compression_level <= 9:
-            raise ValueError(f"compression_level must be in 0..9, got {self.compression_level}")
+        if self.compression not in COMPRESSIONS:
+            raise ValueError(
+                f"compression must be one of {tuple(COMPRESSIONS)}, got {self.compression!r}"
+            )
+        lo, hi = COMPRESSIONS[self.compression]
+        if not lo <= self.compression_level <= hi:
+            raise ValueError(
+                f"compression_level for {self.compression} must be in {lo}..{hi}, "
+                f"got {self.compression_level}"
+            )
         if self.size_range is not None:
             object.__setattr__(self, "size_range", tuple(float(x) for x in self.size_range))
             lo, hi = self.size_range
@@ -378,6 +399,7 @@ def versions() -> dict[str, str]:
         "mujoco": mujoco.__version__,
         "numpy": np.__version__,
         "h5py": h5py.version.version,
+        "hdf5plugin": hdf5plugin.version,
         "hdf5": h5py.version.hdf5_version,
         "opencv": cv2.__version__,
         "python": platform.python_version(),
@@ -579,15 +601,19 @@ def _make_flow_source(cfg: GenerationConfig):
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
     """float metres -> uint16 millimetres (0 stays 0 = no return; non-finite -> 0)."""
-    d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    return np.clip(np.rint(d * np.float32(1000.0)), 0, 65535).astype(np.uint16)
+    d = np.multiply(np.asarray(depth, np.float32), np.float32(1000.0))
+    d[~np.isfinite(d)] = 0.0
+    np.rint(d, out=d)
+    return np.clip(d, 0, 65535, out=d).astype(np.uint16)
 
 
 def quantize_flow(flow: np.ndarray, quantum: float) -> np.ndarray:
     """Flow as stored: rounded to multiples of ``quantum`` px (if > 0), float16."""
+    flow = np.asarray(flow, np.float32)
     if quantum > 0:
-        flow = np.rint(np.asarray(flow, np.float32) / np.float32(quantum)) * np.float32(quantum)
-    return np.asarray(flow).astype(np.float16)
+        flow = np.rint(flow / np.float32(quantum)) * np.float32(quantum)
+    # torch's vectorized cast: bit-identical to numpy's (round to nearest even), ~25x faster
+    return torch.from_numpy(np.ascontiguousarray(flow)).to(torch.float16).numpy()
 
 
 _KIND_INDEX: dict[str, int] | None = None
@@ -603,7 +629,18 @@ def _partner_kind_codes(kinds: np.ndarray) -> np.ndarray:
     return np.array([_KIND_INDEX.get(str(k), other) for k in kinds], dtype=np.uint8)
 
 
-def _frame_dataset(group, name, n, shape, dtype, level):
+def _codec_options(compression: str, level: int) -> dict[str, Any]:
+    """``create_dataset`` keywords of a GenerationConfig codec."""
+    if compression == "zstd":
+        # Byte shuffle measured no faster and only 15% smaller with zstd; plain zstd reads
+        # at twice gzip's speed.
+        return dict(hdf5plugin.Zstd(clevel=level))
+    if compression == "gzip":
+        return {"compression": "gzip", "compression_opts": level, "shuffle": True}
+    return {}
+
+
+def _frame_dataset(group, name, n, shape, dtype, codec: dict[str, Any]):
     """Per-frame image dataset, one chunk per frame, resizable along the frame axis."""
     return group.create_dataset(
         name,
@@ -611,10 +648,8 @@ def _frame_dataset(group, name, n, shape, dtype, level):
         maxshape=(None, *shape),
         chunks=(1, *shape),
         dtype=dtype,
-        compression="gzip",
-        compression_opts=level,
-        shuffle=True,
         track_times=False,
+        **codec,
     )
 
 
@@ -635,7 +670,8 @@ def _write_episode(
     clock = time.perf_counter
     seed = episode_seed(cfg.seed, episode_id)
     p_seed = policy_seed(seed)
-    T, H, W, lvl = cfg.frames_per_episode, cfg.height, cfg.width, cfg.compression_level
+    T, H, W = cfg.frames_per_episode, cfg.height, cfg.width
+    codec = _codec_options(cfg.compression, cfg.compression_level)
 
     t0 = clock()
     obs, info = env.reset(seed=seed)
@@ -646,9 +682,9 @@ def _write_episode(
     timing["reset"] += t1 - t0
 
     g = episodes_group.create_group(f"{episode_id:06d}")
-    ds_depth = _frame_dataset(g, "depth", T, (H, W), np.uint16, lvl)
-    ds_flow = _frame_dataset(g, "flow", T, (H, W, 2), np.float16, lvl)
-    ds_rgb = _frame_dataset(g, "rgb", T, (H, W, 3), np.uint8, lvl) if cfg.rgb else None
+    ds_depth = _frame_dataset(g, "depth", T, (H, W), np.uint16, codec)
+    ds_flow = _frame_dataset(g, "flow", T, (H, W, 2), np.float16, codec)
+    ds_rgb = _frame_dataset(g, "rgb", T, (H, W, 3), np.uint8, codec) if cfg.rgb else None
     ds_ref = g.create_dataset("obj_ref", data=depth_to_mm(obj_ref), track_times=False)
     ds_ref.attrs["obj_ref_ee_uv"] = np.asarray(obs["ee_pixel"], np.float32)
     timing["write"] += clock() - t1

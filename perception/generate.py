@@ -44,6 +44,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any
 
 from perception.data import (
+    COMPRESSIONS,
     FLOW_KINDS,
     FLOW_PRESETS,
     MANIFEST_NAME,
@@ -179,6 +180,10 @@ def prepare_output(
     return manifest, pending, kept
 
 
+# Fields whose default changed when they were added: what a manifest without them meant.
+_LEGACY_DEFAULTS: dict[str, Any] = {"compression": "gzip"}
+
+
 def _with_defaults(old_config: dict[str, Any]) -> dict[str, Any]:
     """A manifest's config with the fields added since it was written at their defaults.
 
@@ -186,7 +191,7 @@ def _with_defaults(old_config: dict[str, Any]) -> dict[str, Any]:
     an older version can still be resumed or grown.
     """
     defaults = {
-        f.name: f.default
+        f.name: _LEGACY_DEFAULTS.get(f.name, f.default)
         for f in fields(GenerationConfig)
         if f.default is not MISSING and f.name not in old_config
     }
@@ -586,6 +591,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--flow-quantum", type=float, default=1.0 / 64.0, help="round stored flow to this, px"
     )
     p.add_argument(
+        "--compression",
+        choices=tuple(COMPRESSIONS),
+        default="zstd",
+        help="codec of the image datasets (default zstd; datasets made before it are gzip: "
+        "pass --compression gzip to grow one)",
+    )
+    p.add_argument("--compression-level", type=int, default=1, help="codec level (default 1)")
+    p.add_argument(
         "--size-range",
         type=float,
         nargs=2,
@@ -620,6 +633,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             flow=args.flow,
             flow_preset=args.flow_preset,
             flow_quantum=args.flow_quantum,
+            compression=args.compression,
+            compression_level=args.compression_level,
             size_range=args.size_range,
             camera_offset=args.camera_offset,
         )

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import h5py
+import hdf5plugin
 import numpy as np
 import pytest
 import torch
@@ -88,6 +89,12 @@ def _assert_same_arrays(a: Path, b: Path) -> None:
         assert np.array_equal(xa[k], xb[k]), k
 
 
+def _filters(ds: h5py.Dataset) -> list[int]:
+    """HDF5 filter ids of a dataset, in pipeline order."""
+    dcpl = ds.id.get_create_plist()
+    return [dcpl.get_filter(i)[0] for i in range(dcpl.get_nfilters())]
+
+
 def _tmp_files(root: Path) -> list[str]:
     return [p.name for p in root.iterdir() if p.name.endswith(".tmp")]
 
@@ -118,9 +125,9 @@ def test_layout_and_manifest(dataset_dir: Path) -> None:
         assert f.attrs["format_version"] == 1 and "contact_gym_version" in f.attrs
         g = f["episodes/000001"]
         assert g["depth"].shape == (FRAMES, H, W) and g["depth"].dtype == np.uint16
-        assert g["depth"].chunks == (1, H, W) and g["depth"].compression == "gzip"
+        assert g["depth"].chunks == (1, H, W) and _filters(g["depth"]) == [hdf5plugin.ZSTD_ID]
         assert g["flow"].shape == (FRAMES, H, W, 2) and g["flow"].dtype == np.float16
-        assert g["flow"].chunks == (1, H, W, 2) and g["flow"].compression == "gzip"
+        assert g["flow"].chunks == (1, H, W, 2) and _filters(g["flow"]) == [hdf5plugin.ZSTD_ID]
         assert "rgb" not in g
         assert g["ee_uv"].shape == (FRAMES, 2) and g["proprio"].shape == (FRAMES, 21)
         assert g["obj_ref"].shape == (H, W) and g["obj_ref"].dtype == np.uint16
@@ -311,7 +318,15 @@ def test_diverged_episode_stops_before_bad_frame(tmp_path: Path, monkeypatch) ->
 
 def test_config_validation() -> None:
     assert GenerationConfig().frames_per_episode == 150
-    for bad in ({"frames_per_episode": 151}, {"flow": "raft"}, {"episodes": 0}, {"seed": -1}):
+    for bad in (
+        {"frames_per_episode": 151},
+        {"flow": "raft"},
+        {"episodes": 0},
+        {"seed": -1},
+        {"compression": "lzma"},
+        {"compression": "zstd", "compression_level": 0},
+        {"compression": "gzip", "compression_level": 10},
+    ):
         with pytest.raises(ValueError):
             GenerationConfig(**bad)
     assert main(["--episodes", "1", "--out", "/nonexistent/x", "--flow-preset", "fast",
@@ -554,3 +569,38 @@ def test_growing_a_dataset_keeps_its_shards(dataset_dir: Path, tmp_path: Path) -
     # Shrinking is still a config mismatch (it would silently keep too many episodes).
     with pytest.raises(ConfigMismatchError, match="episodes"):
         run_generation(CFG, root, progress=False, log=lambda *a: None)
+
+
+def test_codecs_store_the_same_data_and_old_gzip_datasets_resume(
+    dataset_dir: Path, tmp_path: Path
+) -> None:
+    gz = tmp_path / "gz"
+    gzip_cfg = GenerationConfig(
+        episodes=EPISODES, frames_per_episode=FRAMES, width=W, height=H,
+        episodes_per_shard=PER_SHARD, compression="gzip",
+    )  # fmt: skip
+    run_generation(gzip_cfg, gz, progress=False, log=lambda *a: None)
+    with h5py.File(gz / "shard-00000.h5", "r") as f:
+        assert _filters(f["episodes/000000/depth"]) == [
+            h5py.h5z.FILTER_SHUFFLE,
+            h5py.h5z.FILTER_DEFLATE,
+        ]
+    # The codec changes the bytes on disk, not one stored value (the root's config
+    # attribute, which names the codec, is not among _arrays' keys).
+    _assert_same_arrays(dataset_dir, gz)
+    assert verify_dataset(gz).config["compression"] == "gzip"
+
+    # A manifest written before the option existed means gzip: it resumes as gzip ...
+    m = json.loads((gz / "manifest.json").read_text())
+    del m["config"]["compression"]
+    (gz / "manifest.json").write_text(json.dumps(m))
+    (gz / "shard-00001.h5").unlink()
+    summary = run_generation(gzip_cfg, gz, progress=False, log=lambda *a: None)
+    assert (summary.shards_kept, summary.shards_written) == (1, 1)
+    _assert_same_arrays(dataset_dir, gz)
+    # ... and asking for zstd there is a mismatch that names the field.
+    m = json.loads((gz / "manifest.json").read_text())
+    del m["config"]["compression"]
+    (gz / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(ConfigMismatchError, match="compression"):
+        run_generation(CFG, gz, progress=False, log=lambda *a: None)
