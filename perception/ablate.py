@@ -20,6 +20,12 @@ For each of the six :data:`perception.model.ABLATIONS` and each seed, a model is
   unseen object sizes / scenes need new rollouts; generate such a set with
   ``python -m perception.generate`` under the shifted environment settings and pass it here.
 
+With ``--calibrate`` (needs ``--select-by calibrated_f1``) each run's best checkpoint gets the
+logit offset that its validation frames chose at that epoch folded into its output bias
+(:func:`perception.calibrate.apply_output_offset`), saved as ``calibrated.pt`` next to it, and
+the test sets score that checkpoint: the shipped model's recipe, with the offset fitted on the
+validation episodes rather than on separate ones.
+
 Outputs in ``--out``: ``runs/<model>/seed<k>/`` (checkpoint, metrics, TensorBoard),
 ``ablation.json`` (every run's metrics and the aggregates) and ``ablation.md`` (one Table-1
 style table per test set: mean ± standard error over seeds of Recall, Precision, F1 and average
@@ -47,7 +53,8 @@ import numpy as np  # noqa: E402
 from torch.utils.data import Dataset, Subset  # noqa: E402
 
 from perception.augment import NoisyDepthDataset  # noqa: E402
-from perception.checkpoint import load_checkpoint  # noqa: E402
+from perception.calibrate import apply_output_offset  # noqa: E402
+from perception.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from perception.model import ABLATIONS, ModelConfig  # noqa: E402
 from perception.train import (  # noqa: E402
     TrainConfig,
@@ -171,14 +178,22 @@ def run_ablation(
     test_fraction: float = 0.1,
     noise_preset: str = "tof",
     max_test_frames: int | None = None,
+    calibrate: bool = False,
 ) -> dict[str, Any]:
     """Train and evaluate ``models`` x ``seeds``; write ``ablation.json`` and ``ablation.md``.
 
     ``base`` provides every training setting except ``data``, ``model``, ``seed``,
     ``episodes`` and ``out_dir``. Existing runs in ``out/runs`` are overwritten (no resume).
+    ``calibrate`` scores each run with its best epoch's validation offset folded in (see the
+    module docstring).
     """
     from perception.data import split_episodes, verify_dataset
 
+    if calibrate and base.select_by != "calibrated_f1":
+        raise ValueError(
+            "calibrate uses the logit offset the validation frames chose during training: "
+            f"set select_by='calibrated_f1' (--select-by calibrated_f1), not {base.select_by!r}"
+        )
     out = Path(out)
     models = list(models or ABLATIONS)
     unknown = [m for m in models if m not in ABLATIONS]
@@ -230,6 +245,27 @@ def run_ablation(
                 "val": result["best"],
                 "test": {},
             }
+            if calibrate:
+                offset = float(result["best"]["calibrated_offset"])
+                apply_output_offset(net, offset)
+                info = dict(ckpt.train_info)
+                info["calibration"] = {
+                    "offset": offset,
+                    "total_offset": offset,
+                    "fitted_on": "validation frames of the best epoch",
+                    "episodes": info.get("val_episodes"),
+                    "source_checkpoint": str(result["checkpoint"]),
+                    "previous": None,
+                }
+                saved = save_checkpoint(
+                    run_dir / "calibrated.pt",
+                    net,
+                    normalization=ckpt.normalization,
+                    train_info=info,
+                )
+                entry["checkpoint"] = str(saved)
+                entry["calibration_offset"] = offset
+                log.info("   calibrated: offset %+.2f -> %s", offset, saved)
             for name, ds in sets.items():
                 entry["test"][name] = evaluate(
                     net,
@@ -251,8 +287,8 @@ def run_ablation(
                     m["avg_tp_distance_px"],
                 )
             runs.append(entry)
-            _write_outputs(out, runs, models, test_ids, data, shifted_data)
-    return _write_outputs(out, runs, models, test_ids, data, shifted_data)
+            _write_outputs(out, runs, models, test_ids, data, shifted_data, calibrate)
+    return _write_outputs(out, runs, models, test_ids, data, shifted_data, calibrate)
 
 
 def _write_outputs(
@@ -262,6 +298,7 @@ def _write_outputs(
     test_ids: Sequence[int],
     data: str,
     shifted: str | None,
+    calibrated: bool = False,
 ) -> dict[str, Any]:
     test_names = list(dict.fromkeys(n for r in runs for n in r["test"]))
     summary: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
@@ -276,6 +313,7 @@ def _write_outputs(
     report = {
         "data": data,
         "shifted_data": shifted,
+        "calibrated": calibrated,
         "test_episodes": [int(i) for i in test_ids],
         "summary": summary,
         "runs": runs,
@@ -288,7 +326,12 @@ def _write_outputs(
     md = [
         "# im2contact ablations\n",
         "Mean ± standard error over seeds; pooled over all frames of each test set "
-        "(NMS 0.01 / 5 px / 15 peaks, Hungarian matching, 15 px).\n",
+        "(NMS 0.01 / 5 px / 15 peaks, Hungarian matching, 15 px)"
+        + (
+            "; each run with the logit offset its validation frames chose folded in.\n"
+            if calibrated
+            else ".\n"
+        ),
     ]
     for name in test_names:
         base_name, _, noise = name.partition("+")
@@ -316,6 +359,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="score at most this many frames of each test set (a seeded random subset)",
     )
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="score each run with its best epoch's validation logit offset folded in "
+        "(needs --select-by calibrated_f1)",
+    )
     add_train_arguments(p, TrainConfig(epochs=10))
     return p
 
@@ -334,6 +383,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         test_fraction=args.test_fraction,
         noise_preset=args.noise,
         max_test_frames=args.max_test_frames,
+        calibrate=args.calibrate,
     )
     print((Path(args.out) / "ablation.md").read_text())
     return report

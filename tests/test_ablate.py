@@ -154,3 +154,42 @@ def test_held_out_episodes_rules() -> None:
     for leak in ([7], [6]):
         with pytest.raises(ValueError, match=rf"calibrated on test episodes \[{leak[0]}\]"):
             held_out_episodes([c], [3, *leak])
+
+
+def test_calibrated_ablation_scores_the_validation_offset(datasets, tmp_path: Path) -> None:
+    import torch
+
+    from perception.checkpoint import load_checkpoint
+    from perception.evaluate import main as evaluate_main
+
+    data, _ = datasets
+    out = tmp_path / "cal"
+    args = ["--data", str(data), "--out", str(out), "--seeds", "1", "--models", "im2contact"]
+    args += ["--test-fraction", "0.34", "--val-fraction", "0.3", *SMALL]
+    with pytest.raises(ValueError, match="select_by"):
+        main([*args, "--calibrate"])
+    report = main([*args, "--calibrate", "--select-by", "calibrated_f1"])
+    (run,) = report["runs"]
+    offset = run["calibration_offset"]
+    assert offset == run["val"]["calibrated_offset"] and report["calibrated"] is True
+    cal, raw = (
+        load_checkpoint(run["checkpoint"]),
+        load_checkpoint(out / "runs/im2contact/seed0/best.pt"),
+    )
+    assert Path(run["checkpoint"]).name == "calibrated.pt"
+    bias = {k: v for k, v in cal.state_dict.items() if k.startswith("head.") and k.endswith("bias")}
+    assert list(bias) == ["head.bias"]
+    for k, v in bias.items():
+        torch.testing.assert_close(v, raw.state_dict[k] + offset)
+    assert cal.train_info["calibration"]["episodes"] == raw.train_info["val_episodes"]
+    assert "offset its validation frames chose" in (out / "ablation.md").read_text()
+    # The scored checkpoint is the saved one: evaluate gives the same counts.
+    dump = tmp_path / "eval.json"
+    test_eps = ",".join(str(e) for e in report["test_episodes"])
+    bf16 = "--bf16" if TrainConfig().bf16 else "--no-bf16"
+    assert evaluate_main([run["checkpoint"], "--data", str(data), "--episodes", test_eps, bf16,
+                          "--out", str(dump), "--no-progress"]) == 0  # fmt: skip
+    (got,) = json.loads(dump.read_text())["results"]["sim"].values()
+    assert {k: got[k] for k in ("tp", "fp", "fn")} == {
+        k: run["test"]["sim"][k] for k in ("tp", "fp", "fn")
+    }
