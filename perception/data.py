@@ -348,6 +348,15 @@ def config_diff(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> l
     return out
 
 
+def contact_tolerance_of(config: dict[str, Any]) -> float:
+    """The contact-label tolerance (m) a dataset's manifest ``config`` was generated with.
+
+    Datasets made before ``EnvConfig.contact_tolerance`` existed have touching-only labels: 0.
+    """
+    env = (config.get("environment") or {}).get("env_config") or {}
+    return float(env.get("contact_tolerance", 0.0))
+
+
 def episode_seed(base_seed: int, episode_id: int) -> int:
     """Seed of ``env.reset`` for an episode: ``base_seed * 100003 + episode_id``."""
     return int(base_seed) * SEED_STRIDE + int(episode_id)

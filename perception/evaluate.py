@@ -94,6 +94,36 @@ def held_out_episodes(ckpts: Sequence[Checkpoint], episodes: Sequence[int] | Non
     return sorted(test)
 
 
+def label_mismatches(
+    ckpts: Sequence[Any], paths: Sequence[Path], roots: Sequence[str]
+) -> list[str]:
+    """Warnings for checkpoints trained on contact labels of another tolerance than a test set.
+
+    A checkpoint records the tolerance of its training labels (``train_info
+    ["contact_tolerance"]``); older ones are looked up in their training data's manifest when
+    it is on this machine, and are skipped otherwise.
+    """
+    from perception.data import Manifest, contact_tolerance_of
+
+    tested = {root: contact_tolerance_of(Manifest.load(root).config) for root in roots if root}
+    out = []
+    for path, ckpt in zip(paths, ckpts, strict=True):
+        trained = ckpt.train_info.get("contact_tolerance")
+        if trained is None:
+            data = ckpt.train_info.get("data")
+            if not data or not os.path.isfile(os.path.join(str(data), "manifest.json")):
+                continue
+            trained = contact_tolerance_of(Manifest.load(data).config)
+        for root, tol in tested.items():
+            if abs(float(trained) - tol) > 1e-9:
+                out.append(
+                    f"{path}: trained on contact labels with tolerance {float(trained) * 1e3:g} mm, "
+                    f"{root} is labelled with {tol * 1e3:g} mm: its metrics score another label "
+                    "definition (EnvConfig.contact_tolerance)"
+                )
+    return out
+
+
 def evaluate_checkpoints(
     paths: Sequence[str | os.PathLike],
     data: str,
@@ -116,6 +146,9 @@ def evaluate_checkpoints(
     paths = [Path(p) for p in paths]
     ckpts = [load_checkpoint(p) for p in paths]
     test_ids = held_out_episodes(ckpts, episodes)
+    warnings = label_mismatches(ckpts, paths, [data, shifted_data])
+    for w in warnings:
+        log.warning("warning: %s", w)
     results: dict[str, dict[str, dict[str, Any]]] = {}
     for path, ckpt in zip(paths, ckpts, strict=True):
         label = _label(ckpt, path)
@@ -172,6 +205,7 @@ def evaluate_checkpoints(
         "max_frames": max_frames,
         "noise": noise_preset,
         "checkpoints": [str(p) for p in paths],
+        "warnings": warnings,
         "results": results,
     }
 

@@ -713,6 +713,8 @@ def _load_datasets(
         # How the data's flow was computed: the predictor must compute it the same way.
         "flow_source": gen.get("flow", cfg.flow_source),
         "flow_preset": gen.get("flow_preset"),
+        # What a contact label means (m): an evaluation warns on test data labelled otherwise.
+        "contact_tolerance": pdata.contact_tolerance_of(gen),
     }
     return train_set, val_set, info
 
@@ -965,6 +967,7 @@ def _train(
             # So an evaluation can refuse test frames the model was trained on.
             "train_episodes",
             "val_episodes",
+            "contact_tolerance",
         )
         info = {k: result[k] for k in keep if k in result}
         # Which epoch's weights the checkpoint holds (the best one unless said otherwise).

@@ -193,3 +193,25 @@ def test_calibrated_ablation_scores_the_validation_offset(datasets, tmp_path: Pa
     assert {k: got[k] for k in ("tp", "fp", "fn")} == {
         k: run["test"]["sim"][k] for k in ("tp", "fp", "fn")
     }
+
+
+def test_evaluate_warns_on_test_labels_of_another_tolerance(ablation, datasets, tmp_path) -> None:
+    import shutil
+
+    from perception.evaluate import evaluate_checkpoints
+
+    out, report = ablation
+    data, shifted = datasets
+    run = report["runs"][0]
+    test_eps = report["test_episodes"]
+    kw = dict(episodes=test_eps, max_frames=5, progress=False)
+    same = evaluate_checkpoints([run["checkpoint"]], str(data), shifted_data=str(shifted), **kw)
+    assert same["warnings"] == []
+    # The same shifted set, declared touching-only as a dataset from before the tolerance.
+    old = shutil.copytree(shifted, tmp_path / "old_labels")
+    m = json.loads((old / "manifest.json").read_text())
+    assert m["config"]["environment"]["env_config"].pop("contact_tolerance") == 0.001
+    (old / "manifest.json").write_text(json.dumps(m))
+    other = evaluate_checkpoints([run["checkpoint"]], str(data), shifted_data=str(old), **kw)
+    (w,) = other["warnings"]
+    assert "tolerance 1 mm" in w and str(old) in w and "0 mm" in w
