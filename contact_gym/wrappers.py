@@ -25,10 +25,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from contact_gym.contacts import heatmap as contact_heatmap
 from perception.metrics import MetricsConfig, match
 
 SOURCES = ("ground_truth", "model")
 HEATMAP_MODES = ("crop", "full")
+MODEL_MAPS = ("probability", "peaks")
 CROP_SIZE = (90, 110)  # rows x cols, the paper's window
 
 
@@ -63,6 +65,14 @@ class Im2ContactObservation(gym.ObservationWrapper):
         only sees the contact summary and proprioception).
     match_threshold_px:
         Distance under which a point matches a ground-truth contact, for the online metrics.
+    model_map:
+        What ``source="model"`` puts in the heatmap and the point scores. ``"probability"``:
+        the network's map and peak scores as they are; a calibrated network's peaks are small
+        (measured on scripted ToolPoke frames: median heatmap maximum 0.016 in contact frames,
+        0.003 without contact, against 0.89 for ground truth). ``"peaks"``: the map rebuilt
+        from the model's NMS peaks the way ground truth's is (unit Gaussian blobs of the
+        env's ``heatmap_sigma``, scores 1), so that model and ground-truth observations
+        have the same scale and an agent can switch between them.
     """
 
     def __init__(
@@ -75,10 +85,14 @@ class Im2ContactObservation(gym.ObservationWrapper):
         top_k: int = 5,
         drop_keys: tuple[str, ...] = (),
         match_threshold_px: float = 15.0,
+        model_map: str = "probability",
     ):
         super().__init__(env)
         if source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+        if model_map not in MODEL_MAPS:
+            raise ValueError(f"model_map must be one of {MODEL_MAPS}, got {model_map!r}")
+        self.model_map = model_map
         if heatmap not in HEATMAP_MODES:
             raise ValueError(f"heatmap must be one of {HEATMAP_MODES}, got {heatmap!r}")
         if top_k < 1:
@@ -143,6 +157,9 @@ class Im2ContactObservation(gym.ObservationWrapper):
             points = contacts.pos_world[mask]
         else:
             prob, uv, scores, points = self._predict(depth, ee_uv, info)
+            if self.model_map == "peaks":
+                prob = self._peak_map(uv, prob.shape)
+                scores = np.where(np.asarray(scores) > 0, 1.0, 0.0)
         self._last_points_uv = uv
         self.last_probability = prob  # full-frame map, for visualisation
         out = {k: v for k, v in observation.items() if k not in self.drop_keys}
@@ -169,6 +186,15 @@ class Im2ContactObservation(gym.ObservationWrapper):
         )
         points = np.nan_to_num(found.points_world, nan=0.0)  # no depth return: zeros
         return prob, found.uv, found.scores, points
+
+    def _peak_map(self, uv: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+        """Ground truth's heatmap construction applied to the model's peak pixels."""
+        binary = np.zeros(shape[:2], dtype=np.uint8)
+        if len(uv):
+            cols = np.clip(np.rint(uv[:, 0]).astype(int), 0, shape[1] - 1)
+            rows = np.clip(np.rint(uv[:, 1]).astype(int), 0, shape[0] - 1)
+            binary[rows, cols] = 1
+        return contact_heatmap(binary, float(self.env.unwrapped.cfg.heatmap_sigma))
 
     def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
         if self.heatmap_mode == "crop":

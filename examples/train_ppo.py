@@ -43,7 +43,9 @@ from policies.extractors import ContactFeaturesExtractor
 EVAL_SEED_BASE = 1_000_000
 
 
-def make_env(task: str, contact: str, image_size: tuple[int, int] | None):
+def make_env(
+    task: str, contact: str, image_size: tuple[int, int] | None, model_map: str = "probability"
+):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added."""
     kwargs = {"obs_keys": ("proprio", "ee_pixel")}
     if image_size is not None:
@@ -56,7 +58,7 @@ def make_env(task: str, contact: str, image_size: tuple[int, int] | None):
     if contact == "model":
         # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
         predictor = Im2Contact.from_pretrained(threads=1, bf16=True)
-        env = Im2ContactObservation(env, source="model", predictor=predictor)
+        env = Im2ContactObservation(env, source="model", predictor=predictor, model_map=model_map)
     elif contact == "ground_truth":
         env = Im2ContactObservation(env, source="ground_truth")
     return env
@@ -95,7 +97,7 @@ def evaluate(
     The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
     stall where the task needs a search, so both are reported.
     """
-    venv = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size)])
+    venv = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size, args.model_map)])
     venv = VecNormalize(
         venv, training=False, norm_reward=False, norm_obs_keys=vector_keys(venv.observation_space)
     )
@@ -146,7 +148,9 @@ def evaluate_saved(args, out: Path) -> dict:
         if not (out / name).is_file():
             raise FileNotFoundError(f"--eval-only needs {out / name} from a training run")
     model = PPO.load(out / "model.zip", device="cpu")
-    dummy = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size)])
+    dummy = DummyVecEnv(
+        [lambda: make_env(args.task, args.contact, args.image_size, args.model_map)]
+    )
     stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
     video = None if args.no_video else out / "eval.mp4"
     result = evaluate(model, stats, args, args.eval_episodes, video)
@@ -172,6 +176,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--task", default="BookInsertion-v0")
     parser.add_argument(
         "--contact", choices=("none", "ground_truth", "model"), default="ground_truth"
+    )
+    parser.add_argument(
+        "--model-map",
+        choices=("probability", "peaks"),
+        default="probability",
+        help="--contact model: the network's probability map, or its NMS peaks drawn as "
+        "ground truth's heatmap is (same scale as ground truth; see Im2ContactObservation)",
     )
     parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--n-envs", type=int, default=2)
@@ -203,7 +214,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
-        lambda: make_env(args.task, args.contact, args.image_size),
+        lambda: make_env(args.task, args.contact, args.image_size, args.model_map),
         n_envs=args.n_envs,
         seed=args.seed,
         vec_env_cls=vec_cls,
@@ -245,6 +256,7 @@ def main(argv: list[str] | None = None) -> dict:
     result.update(
         task=args.task,
         contact=args.contact,
+        model_map=args.model_map if args.contact == "model" else None,
         timesteps=args.timesteps,
         n_envs=args.n_envs,
         seed=args.seed,

@@ -108,3 +108,44 @@ def test_vector_env_and_sb3_ppo_with_extractor():
     assert set(extractor.map_keys) == {"contact_heatmap"}
     assert {"proprio", "contact_points"} <= set(extractor.vec_keys)
     vec.close()
+
+
+class _OnePeak:
+    """A stand-in predictor whose map has one weak peak, as a calibrated network's are."""
+
+    def __init__(self, uv: tuple[int, int], value: float):
+        self.uv, self.value = uv, value
+
+    def predict(self, depth, ee_uv, **kwargs):
+        prob = np.zeros(depth.shape, np.float32)
+        prob[self.uv[1], self.uv[0]] = self.value
+        return prob
+
+
+def test_model_map_peaks_has_ground_truths_scale():
+    from contact_gym.contacts import heatmap
+
+    full = {"heatmap": "full", "heatmap_size": (120, 160)}
+    fake = _OnePeak((80, 60), 0.02)
+    raw = _wrapped(source="model", predictor=fake, **full)
+    peaks = _wrapped(source="model", predictor=fake, model_map="peaks", **full)
+    a, _ = raw.reset(seed=1)
+    b, _ = peaks.reset(seed=1)
+    assert a["contact_heatmap"].max() == pytest.approx(0.02)
+    assert a["contact_points"][0, 2] == pytest.approx(0.02)
+    binary = np.zeros((120, 160), np.uint8)
+    binary[60, 80] = 1
+    expected = heatmap(binary, peaks.unwrapped.cfg.heatmap_sigma)
+    np.testing.assert_allclose(b["contact_heatmap"], expected, atol=1e-6)
+    assert b["contact_heatmap"][60, 80] == pytest.approx(1.0)
+    assert b["contact_points"][0, 2] == 1.0 and b["contact_points"][1, 2] == 0.0
+    np.testing.assert_array_equal(a["contact_points"][:, :2], b["contact_points"][:, :2])
+    assert peaks.observation_space.contains(b)
+    # No peak above the NMS threshold: an empty map, as ground truth's without contact.
+    quiet = _wrapped(source="model", predictor=_OnePeak((80, 60), 0.005), model_map="peaks", **full)
+    c, _ = quiet.reset(seed=1)
+    assert not c["contact_heatmap"].any() and not c["contact_points"].any()
+    with pytest.raises(ValueError, match="model_map"):
+        _wrapped(source="model", predictor=fake, model_map="logits")
+    for env in (raw, peaks, quiet):
+        env.close()
