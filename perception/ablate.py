@@ -22,7 +22,7 @@ For each of the six :data:`perception.model.ABLATIONS` and each seed, a model is
 
 With ``--calibrate`` (needs ``--select-by calibrated_f1``) each run's best checkpoint gets the
 logit offset that its validation frames chose at that epoch folded into its output bias
-(:func:`perception.calibrate.apply_output_offset`), saved as ``calibrated.pt`` next to it, and
+(:func:`perception.calibrate.save_with_offset`), saved as ``calibrated.pt`` next to it, and
 the test sets score that checkpoint: the shipped model's recipe, with the offset fitted on the
 validation episodes rather than on separate ones.
 
@@ -53,8 +53,8 @@ import numpy as np  # noqa: E402
 from torch.utils.data import Dataset, Subset  # noqa: E402
 
 from perception.augment import NoisyDepthDataset  # noqa: E402
-from perception.calibrate import apply_output_offset  # noqa: E402
-from perception.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from perception.calibrate import save_with_offset  # noqa: E402
+from perception.checkpoint import load_checkpoint  # noqa: E402
 from perception.model import ABLATIONS, ModelConfig  # noqa: E402
 from perception.train import (  # noqa: E402
     TrainConfig,
@@ -247,21 +247,16 @@ def run_ablation(
             }
             if calibrate:
                 offset = float(result["best"]["calibrated_offset"])
-                apply_output_offset(net, offset)
-                info = dict(ckpt.train_info)
-                info["calibration"] = {
-                    "offset": offset,
-                    "total_offset": offset,
-                    "fitted_on": "validation frames of the best epoch",
-                    "episodes": info.get("val_episodes"),
-                    "source_checkpoint": str(result["checkpoint"]),
-                    "previous": None,
-                }
-                saved = save_checkpoint(
-                    run_dir / "calibrated.pt",
+                saved = save_with_offset(
+                    ckpt,
                     net,
-                    normalization=ckpt.normalization,
-                    train_info=info,
+                    offset,
+                    run_dir / "calibrated.pt",
+                    {
+                        "fitted_on": "validation frames of the best epoch",
+                        "episodes": ckpt.train_info.get("val_episodes"),
+                        "source_checkpoint": str(result["checkpoint"]),
+                    },
                 )
                 entry["checkpoint"] = str(saved)
                 entry["calibration_offset"] = offset

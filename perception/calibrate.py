@@ -216,23 +216,37 @@ def calibrate_checkpoint(
         net, ckpt.normalization, ds, batch_size=batch_size, bf16=bf16, progress=progress
     )
     cal = fit_output_offset(outputs, offsets)
-    apply_output_offset(net, cal.offset)
-    previous = info.get("calibration")
-    total = cal.offset + (float(previous["total_offset"]) if previous else 0.0)
-    new_info = dict(info)
-    new_info["calibration"] = {
+    record = {
         **cal.to_dict(),
-        "total_offset": total,
         "data": str(data),
         "episodes": episodes,
         "bf16": bf16,
         "depth_noise": depth_noise,
         "noise_seed": seed if depth_noise is not None else None,
         "source_checkpoint": str(path),
+    }
+    return save_with_offset(ckpt, net, cal.offset, out, record), cal
+
+
+def save_with_offset(
+    ckpt: Checkpoint, net: Im2ContactNet, offset: float, out: str | Path, record: dict[str, Any]
+) -> Path:
+    """Fold ``offset`` into ``net`` (built from ``ckpt``) and save it to ``out``.
+
+    ``train_info["calibration"]`` gets ``record`` plus the offset, the running total over
+    earlier calibrations and the earlier record (``previous``).
+    """
+    apply_output_offset(net, offset)
+    info = dict(ckpt.train_info)
+    previous = info.get("calibration")
+    total = offset + (float(previous["total_offset"]) if previous else 0.0)
+    info["calibration"] = {
+        **record,
+        "offset": float(offset),
+        "total_offset": total,
         "previous": previous,
     }
-    saved = save_checkpoint(out, net, normalization=ckpt.normalization, train_info=new_info)
-    return saved, cal
+    return save_checkpoint(out, net, normalization=ckpt.normalization, train_info=info)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
