@@ -312,10 +312,14 @@ def contact_map(contacts: ContactSet, height: int, width: int, occluded: bool = 
 
     With ``occluded=False`` only visible contacts are drawn.
     """
-    out = np.zeros((height, width), dtype=np.uint8)
     mask = contacts.in_image if occluded else contacts.visible
-    if mask.any():
-        uv = contacts.pixel[mask]
+    return pixel_map(contacts.pixel[mask], height, width)
+
+
+def pixel_map(uv: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(H, W) uint8 binary map, 1 at the nearest pixel of each ``(u, v)`` (clipped to the image)."""
+    out = np.zeros((height, width), dtype=np.uint8)
+    if len(uv):
         u = np.clip(np.rint(uv[:, 0]).astype(int), 0, width - 1)
         v = np.clip(np.rint(uv[:, 1]).astype(int), 0, height - 1)
         out[v, u] = 1

@@ -26,6 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from contact_gym.contacts import heatmap as contact_heatmap
+from contact_gym.contacts import pixel_map
 from perception.metrics import MetricsConfig, match
 
 SOURCES = ("ground_truth", "model")
@@ -189,11 +190,7 @@ class Im2ContactObservation(gym.ObservationWrapper):
 
     def _peak_map(self, uv: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
         """Ground truth's heatmap construction applied to the model's peak pixels."""
-        binary = np.zeros(shape[:2], dtype=np.uint8)
-        if len(uv):
-            cols = np.clip(np.rint(uv[:, 0]).astype(int), 0, shape[1] - 1)
-            rows = np.clip(np.rint(uv[:, 1]).astype(int), 0, shape[0] - 1)
-            binary[rows, cols] = 1
+        binary = pixel_map(uv, shape[0], shape[1])
         return contact_heatmap(binary, float(self.env.unwrapped.cfg.heatmap_sigma))
 
     def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
