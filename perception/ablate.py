@@ -4,6 +4,10 @@ Usage::
 
     python -m perception.ablate --seeds 5 --data data/contacts --epochs 10 --out runs/ablation
     python -m perception.ablate --seeds 5 --data data/contacts --shifted-data data/shifted
+    # seeds split over two machines, then one table of all runs:
+    python -m perception.ablate --seeds 3 --data data/contacts --out runs/abl_a
+    python -m perception.ablate --seeds 2 --first-seed 3 --data data/contacts --out runs/abl_b
+    python -m perception.ablate --merge runs/abl_a runs/abl_b --out runs/ablation
 
 For each of the six :data:`perception.model.ABLATIONS` and each seed, a model is trained with
 :func:`perception.train.train` and its best checkpoint is evaluated with the paper's metrics on
@@ -30,11 +34,17 @@ Outputs in ``--out``: ``runs/<model>/seed<k>/`` (checkpoint, metrics, TensorBoar
 ``ablation.json`` (every run's metrics and the aggregates) and ``ablation.md`` (one Table-1
 style table per test set: mean ± standard error over seeds of Recall, Precision, F1 and average
 true-positive distance in pixels).
+
+``--merge DIR ...`` (:func:`merge_ablations`) writes one report of the runs of several
+ablation outputs, e.g. models or seeds run on different machines. It refuses outputs whose
+data, test split, test-set sizes, calibration or training settings differ, and duplicate
+(model, seed) runs, so a merged table compares like with like.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -71,6 +81,7 @@ __all__ = [
     "aggregate",
     "markdown_table",
     "run_ablation",
+    "merge_ablations",
     "build_test_sets",
     "main",
 ]
@@ -179,8 +190,11 @@ def run_ablation(
     noise_preset: str = "tof",
     max_test_frames: int | None = None,
     calibrate: bool = False,
+    first_seed: int = 0,
 ) -> dict[str, Any]:
     """Train and evaluate ``models`` x ``seeds``; write ``ablation.json`` and ``ablation.md``.
+
+    The seeds are ``first_seed, ..., first_seed + seeds - 1``.
 
     ``base`` provides every training setting except ``data``, ``model``, ``seed``,
     ``episodes`` and ``out_dir``. Existing runs in ``out/runs`` are overwritten (no resume).
@@ -194,6 +208,8 @@ def run_ablation(
             "calibrate uses the logit offset the validation frames chose during training: "
             f"set select_by='calibrated_f1' (--select-by calibrated_f1), not {base.select_by!r}"
         )
+    if seeds < 1 or first_seed < 0:
+        raise ValueError(f"need seeds >= 1 and first_seed >= 0, got {seeds} and {first_seed}")
     out = Path(out)
     models = list(models or ABLATIONS)
     unknown = [m for m in models if m not in ABLATIONS]
@@ -219,7 +235,7 @@ def run_ablation(
             load_obj_ref=mc.obj_ref,
             heatmap_sigma=base.heatmap_sigma,
         )
-        for s in range(seeds):
+        for s in range(first_seed, first_seed + seeds):
             run_dir = out / "runs" / _slug(model) / f"seed{s}"
             cfg = TrainConfig(
                 **{
@@ -336,13 +352,107 @@ def _write_outputs(
     return _json_safe(report)
 
 
+# Settings that do not change what a run learns, or that differ between runs by design.
+_RUN_SPECIFIC = ("model", "seed", "out_dir", "log_dir", "progress", "num_workers", "threads")
+
+
+def _run_settings(run: Mapping[str, Any], source: Path) -> dict[str, Any]:
+    """The training settings a run shares with every other run of its table."""
+    metrics = Path(run["checkpoint"]).parent / "metrics.json"
+    if not metrics.is_file():
+        raise FileNotFoundError(
+            f"{source}: run {run['model']!r} seed {run['seed']} has no {metrics}; the merge "
+            "compares every run's training settings and needs the run directories"
+        )
+    cfg = json.loads(metrics.read_text())["train_config"]
+    return {k: v for k, v in cfg.items() if k not in _RUN_SPECIFIC}
+
+
+def merge_ablations(sources: Sequence[str | Path], out: str | Path) -> dict[str, Any]:
+    """One ablation report of the runs of several :func:`run_ablation` outputs.
+
+    Each source is an ``--out`` folder (its ``ablation.json`` and run directories). They must
+    share the dataset, the shifted set, the test episodes, calibration, each test set's frame
+    count and every training setting but model and seed; a (model, seed) pair may appear only
+    once. Writes ``ablation.json`` and ``ablation.md`` to ``out`` (the runs stay where they are).
+    """
+    if len(sources) < 2:
+        raise ValueError(f"merge needs at least two ablation outputs, got {len(sources)}")
+    reports = []
+    for src in map(Path, sources):
+        path = src / "ablation.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist: not an ablation output")
+        reports.append((src, json.loads(path.read_text())))
+    first_src, first = reports[0]
+    for key in ("data", "shifted_data", "calibrated", "test_episodes"):
+        for src, rep in reports[1:]:
+            if rep.get(key) != first.get(key):
+                raise ValueError(
+                    f"cannot merge {src} with {first_src}: {key} differs "
+                    f"({rep.get(key)!r} vs {first.get(key)!r})"
+                )
+    runs: list[dict[str, Any]] = []
+    seen: dict[tuple[str, int], Path] = {}
+    ref_settings: dict[str, Any] | None = None
+    ref_frames: dict[str, int] | None = None
+    for src, rep in reports:
+        for run in rep["runs"]:
+            key = (run["model"], int(run["seed"]))
+            if key in seen:
+                raise ValueError(f"{key[0]!r} seed {key[1]} is in both {seen[key]} and {src}")
+            seen[key] = src
+            settings = _run_settings(run, src)
+            frames = {name: m["frames"] for name, m in run["test"].items()}
+            if ref_settings is None:
+                ref_settings, ref_frames = settings, frames
+            if settings != ref_settings:
+                diff = sorted(
+                    k
+                    for k in settings.keys() | ref_settings.keys()
+                    if settings.get(k) != ref_settings.get(k)
+                )
+                raise ValueError(
+                    f"{src}: run {key[0]!r} seed {key[1]} was trained with other settings "
+                    f"than {first_src}'s first run: {diff}"
+                )
+            if frames != ref_frames:
+                raise ValueError(
+                    f"{src}: run {key[0]!r} seed {key[1]} was scored on other test sets "
+                    f"({frames} frames vs {ref_frames})"
+                )
+            runs.append(run)
+    present = {r["model"] for r in runs}
+    models = [m for m in ABLATIONS if m in present]
+    runs.sort(key=lambda r: (models.index(r["model"]), r["seed"]))
+    return _write_outputs(
+        Path(out),
+        runs,
+        models,
+        first["test_episodes"],
+        first["data"],
+        first["shifted_data"],
+        bool(first["calibrated"]),
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m perception.ablate",
         description="Train the six Table-1 ablations x seeds and report sim / noisy / shifted metrics.",
     )
-    p.add_argument("--data", required=True, help="training dataset (a test split is held out)")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--data", help="training dataset (a test split is held out)")
+    p.add_argument("--seeds", type=int, default=5, help="number of seeds per model")
+    p.add_argument(
+        "--first-seed", type=int, default=0, help="seeds are first-seed, first-seed+1, ..."
+    )
+    p.add_argument(
+        "--merge",
+        nargs="+",
+        metavar="DIR",
+        default=None,
+        help="instead of training: one report in --out of the runs of these ablation outputs",
+    )
     p.add_argument("--out", default="runs/ablation")
     p.add_argument("--models", nargs="+", default=None, help=f"subset of {list(ABLATIONS)}")
     p.add_argument("--shifted-data", default=None, help="separately generated shifted test set")
@@ -365,8 +475,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.merge:
+        report = merge_ablations(args.merge, args.out)
+        print((Path(args.out) / "ablation.md").read_text())
+        return report
+    if not args.data:
+        parser.error("--data is required (unless --merge)")
     base = config_from_args(args)
     report = run_ablation(
         base,
@@ -379,6 +496,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         noise_preset=args.noise,
         max_test_frames=args.max_test_frames,
         calibrate=args.calibrate,
+        first_seed=args.first_seed,
     )
     print((Path(args.out) / "ablation.md").read_text())
     return report

@@ -215,3 +215,51 @@ def test_evaluate_warns_on_test_labels_of_another_tolerance(ablation, datasets, 
     other = evaluate_checkpoints([run["checkpoint"]], str(data), shifted_data=str(old), **kw)
     (w,) = other["warnings"]
     assert "tolerance 1 mm" in w and str(old) in w and "0 mm" in w
+
+
+def test_merge_joins_seeds_run_apart_and_refuses_unlike_runs(ablation, datasets, tmp_path) -> None:
+    import shutil
+
+    out_a, report_a = ablation
+    data, shifted = datasets
+    out_b = tmp_path / "b"
+    io = ["--data", str(data), "--shifted-data", str(shifted), "--out", str(out_b)]
+    splits = ["--test-fraction", "0.34", "--val-fraction", "0.3"]
+    report_b = main([*io, "--seeds", "1", "--first-seed", "2", "--models", "im2contact",
+                     *splits, *SMALL])  # fmt: skip
+    assert [(r["model"], r["seed"]) for r in report_b["runs"]] == [("im2contact", 2)]
+    assert (out_b / "runs/im2contact/seed2/best.pt").is_file()
+
+    merged = main(["--merge", str(out_a), str(out_b), "--out", str(tmp_path / "m")])
+    assert sorted((r["model"], r["seed"]) for r in merged["runs"]) == [
+        ("U-Net Depth", 0), ("U-Net Depth", 1), ("im2contact", 0), ("im2contact", 1),
+        ("im2contact", 2),
+    ]  # fmt: skip
+    f1s = [r["test"]["shifted"]["f1"] for r in merged["runs"] if r["model"] == "im2contact"]
+    assert merged["summary"]["shifted"]["im2contact"]["f1"] == aggregate(f1s)
+    assert merged["summary"]["sim"]["U-Net Depth"] == report_a["summary"]["sim"]["U-Net Depth"]
+    assert "im2contact (n=3)" in (tmp_path / "m" / "ablation.md").read_text()
+
+    with pytest.raises(ValueError, match="'U-Net Depth' seed 0 is in both"):
+        main(["--merge", str(out_a), str(out_a), "--out", str(tmp_path / "dup")])
+    # Another learning rate in one run's settings: not the same experiment.
+    out_c = tmp_path / "c"
+    shutil.copytree(out_b, out_c)
+    saved = json.loads((out_b / "ablation.json").read_text())
+    for run in saved["runs"]:
+        run["checkpoint"] = run["checkpoint"].replace(str(out_b), str(out_c))
+    (out_c / "ablation.json").write_text(json.dumps(saved))
+    metrics = out_c / "runs/im2contact/seed2/metrics.json"
+    m = json.loads(metrics.read_text())
+    m["train_config"]["lr"] *= 2
+    metrics.write_text(json.dumps(m))
+    with pytest.raises(ValueError, match=r"other settings.*\['lr'\]"):
+        main(["--merge", str(out_a), str(out_c), "--out", str(tmp_path / "lr")])
+    saved["test_episodes"] = saved["test_episodes"][:-1] + [99]
+    (out_c / "ablation.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="test_episodes differs"):
+        main(["--merge", str(out_a), str(out_c), "--out", str(tmp_path / "te")])
+    with pytest.raises(FileNotFoundError, match="not an ablation output"):
+        main(["--merge", str(out_a), str(tmp_path), "--out", str(tmp_path / "none")])
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "nodata")])  # neither --data nor --merge
