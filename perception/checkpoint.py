@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -56,6 +55,7 @@ import numpy as np
 import torch
 
 import contact_gym
+from perception.atomic import atomic_open
 from perception.model import Im2ContactNet, ModelConfig, crop_windows, gather_crops, paste
 
 __all__ = [
@@ -427,22 +427,9 @@ def save_checkpoint(
         "state_dict": state,
         "train_info": _plain(dict(train_info or {})),
     }
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(payload, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    with atomic_open(path, "wb", fsync=True) as fh:
+        torch.save(payload, fh)
+    return Path(path)
 
 
 def _check_state_dict(state: Mapping[str, torch.Tensor], config: ModelConfig) -> None:

@@ -40,7 +40,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -61,6 +60,7 @@ from tqdm.auto import tqdm  # noqa: E402
 
 import contact_gym  # noqa: E402
 from perception import distributed as pdist  # noqa: E402
+from perception.atomic import atomic_open  # noqa: E402
 from perception.calibrate import DEFAULT_OFFSETS, NetworkOutputs, fit_output_offset  # noqa: E402
 from perception.checkpoint import Normalization, model_inputs, save_checkpoint  # noqa: E402
 from perception.metrics import ContactMetrics, MetricsConfig, nms  # noqa: E402
@@ -501,19 +501,10 @@ def _json_safe(x: Any) -> Any:
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as JSON atomically (non-finite floats become null)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_json_safe(obj), fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    with atomic_open(path, "w") as fh:
+        json.dump(_json_safe(obj), fh, indent=2, allow_nan=False)
+        fh.write("\n")
+    return Path(path)
 
 
 # --------------------------------------------------------------------------------------------
