@@ -276,6 +276,9 @@ def run_ablation(
                 )
                 entry["checkpoint"] = str(saved)
                 entry["calibration_offset"] = offset
+                grid = [float(b) for b in base.calibration_offsets]
+                # At the end of the swept range, the best offset may lie beyond it.
+                entry["calibration_at_grid_edge"] = offset in (min(grid), max(grid))
                 log.info("   calibrated: offset %+.2f -> %s", offset, saved)
             for name, ds in sets.items():
                 entry["test"][name] = evaluate(
@@ -348,6 +351,7 @@ def _write_outputs(
         base_name, _, noise = name.partition("+")
         title = titles.get(name) or f"{titles[base_name]} + {noise} depth noise"
         md.append(markdown_table(summary[name], title))
+    md.append(_per_run_table(runs, calibrated, "shifted" in test_names))
     (out / "ablation.md").write_text("\n".join(md))
     return _json_safe(report)
 
@@ -366,6 +370,37 @@ def _run_settings(run: Mapping[str, Any], source: Path) -> dict[str, Any]:
         )
     cfg = json.loads(metrics.read_text())["train_config"]
     return {k: v for k, v in cfg.items() if k not in _RUN_SPECIFIC}
+
+
+def _per_run_table(runs: Sequence[Mapping[str, Any]], calibrated: bool, shifted: bool) -> str:
+    """Markdown table of every run: best epoch, calibration offset, sim (and shifted) F1."""
+
+    def f1(r: Mapping[str, Any], name: str) -> str:
+        v = r["test"].get(name, {}).get("f1")
+        return "n/a" if v is None or not math.isfinite(v) else f"{v:.3f}"
+
+    cols = ["model", "seed", "best epoch / run"]
+    cols += ["calibration offset"] if calibrated else []
+    cols += ["sim F1"] + (["shifted F1"] if shifted else [])
+    lines = ["### Per run", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    edge = False
+    for r in runs:
+        cells = [r["model"], str(r["seed"]), f"{r['best_epoch']} / {r['epochs_run']}"]
+        if calibrated:
+            mark = " (edge)" if r.get("calibration_at_grid_edge") else ""
+            edge |= bool(mark)
+            cells.append(f"{r['calibration_offset']:+.2f}{mark}")
+        cells.append(f1(r, "sim"))
+        if shifted:
+            cells.append(f1(r, "shifted"))
+        lines.append("| " + " | ".join(cells) + " |")
+    if edge:
+        lines += [
+            "",
+            "(edge): the best offset is the end of the swept range, so a better one may lie "
+            "beyond it (`TrainConfig.calibration_offsets`).",
+        ]
+    return "\n".join(lines) + "\n"
 
 
 def merge_ablations(sources: Sequence[str | Path], out: str | Path) -> dict[str, Any]:
@@ -403,6 +438,12 @@ def merge_ablations(sources: Sequence[str | Path], out: str | Path) -> dict[str,
                 raise ValueError(f"{key[0]!r} seed {key[1]} is in both {seen[key]} and {src}")
             seen[key] = src
             settings = _run_settings(run, src)
+            if rep.get("calibrated") and "calibration_at_grid_edge" not in run:
+                grid = [float(b) for b in settings["calibration_offsets"]]
+                run = {
+                    **run,
+                    "calibration_at_grid_edge": run["calibration_offset"] in (min(grid), max(grid)),
+                }
             frames = {name: m["frames"] for name, m in run["test"].items()}
             if ref_settings is None:
                 ref_settings, ref_frames = settings, frames

@@ -81,7 +81,10 @@ def test_ablation_two_models_two_seeds_all_test_sets(ablation) -> None:
     md = (out / "ablation.md").read_text()
     for title in ("Held-out simulation", "Shifted test set", "+ tof depth noise"):
         assert title in md
-    assert md.count("| im2contact") == 4
+    assert md.count("| im2contact") == 4 + 2  # four test-set tables, two per-run rows
+    per_run = md[md.index("### Per run") :].splitlines()
+    assert per_run[2] == "| model | seed | best epoch / run | sim F1 | shifted F1 |"
+    assert per_run[4].startswith("| U-Net Depth | 0 | 1 / 1 | ")
 
 
 def test_unknown_model_is_rejected(datasets, tmp_path: Path) -> None:
@@ -182,7 +185,11 @@ def test_calibrated_ablation_scores_the_validation_offset(datasets, tmp_path: Pa
     for k, v in bias.items():
         torch.testing.assert_close(v, raw.state_dict[k] + offset)
     assert cal.train_info["calibration"]["episodes"] == raw.train_info["val_episodes"]
-    assert "offset its validation frames chose" in (out / "ablation.md").read_text()
+    md = (out / "ablation.md").read_text()
+    assert "offset its validation frames chose" in md
+    grid = TrainConfig().calibration_offsets
+    assert run["calibration_at_grid_edge"] == (offset in (min(grid), max(grid)))
+    assert f"| im2contact | 0 | 1 / 1 | {offset:+.2f}" in md
     # The scored checkpoint is the saved one: evaluate gives the same counts.
     dump = tmp_path / "eval.json"
     test_eps = ",".join(str(e) for e in report["test_episodes"])
