@@ -113,7 +113,7 @@ def markdown_table(
     summary: Mapping[str, Mapping[str, Mapping[str, Any]]], title: str, with_se: bool = True
 ) -> str:
     """One Table-1 style markdown table: rows = models, columns = mean ± SE of the metrics
-    (``with_se=False``: the means alone, e.g. for single runs)."""
+    (``with_se=False``: the means alone; a metric of a single run is printed without SE)."""
     header = "| method | " + " | ".join(label for _, label in METRIC_COLUMNS) + " |"
     lines = [f"### {title}", "", header, "|" + "---|" * (len(METRIC_COLUMNS) + 1)]
     for model, metrics in summary.items():
@@ -123,7 +123,8 @@ def markdown_table(
             mean, se = a.get("mean", float("nan")), a.get("se", float("nan"))
             digits = 2 if key == "avg_tp_distance_px" else 3
             cell = "n/a" if not math.isfinite(mean) else f"{mean:.{digits}f}"
-            if with_se and math.isfinite(mean):
+            # One run has no standard error: print its value alone, not "± 0".
+            if with_se and math.isfinite(mean) and a.get("n", 0) > 1:
                 cell += f" ± {se:.{digits}f}"
             cells.append(cell)
         n = max((m.get("n", 0) for m in metrics.values()), default=0)

@@ -45,6 +45,9 @@ def test_markdown_table_rows_in_order() -> None:
     rows = [x for x in lines if x.startswith("| U-Net") or x.startswith("| im2contact")]
     assert [r.split("|")[1].strip() for r in rows] == ["U-Net Depth (n=2)", "im2contact (n=2)"]
     assert "0.600 ± 0.100" in rows[0] and "4.00 ± 1.00" in rows[0]  # recall, distance
+    single = {k: aggregate([0.25]) for k in ("recall", "precision", "f1", "avg_tp_distance_px")}
+    (row,) = [x for x in markdown_table({"w/o crop": single}, "t").splitlines() if "w/o" in x]
+    assert row == "| w/o crop (n=1) | 0.250 | 0.250 | 0.250 | 0.25 |"  # no "± 0" for one run
 
 
 @pytest.fixture(scope="module")
