@@ -94,6 +94,8 @@ import hdf5plugin  # registers the zstd filter with HDF5: needed to read and wri
 import numpy as np
 import torch
 
+from perception.atomic import atomic_open
+
 __all__ = [
     "FORMAT_VERSION",
     "MANIFEST_NAME",
@@ -426,12 +428,8 @@ def sha256_file(path: str | os.PathLike, fsync: bool = False) -> str:
 
 
 def _write_json_atomic(path: str, obj: Any) -> None:
-    tmp = os.path.join(os.path.dirname(path), "." + os.path.basename(path) + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_open(path, "w", fsync=True) as f:
         json.dump(obj, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------------------- records
