@@ -60,11 +60,17 @@ WORLD_CONTYPE, WORLD_CONAFFINITY = 3, 3
 
 # Geom groups (used to show or hide parts of the scene when rendering).
 GROUP_ROBOT_VISUAL = 0
+#: The static world: table, floor and the task environments' fixtures.
 GROUP_TABLE = 1
+GROUP_FIXTURES = GROUP_TABLE
 GROUP_OBJECTS = 2
 GROUP_ROBOT_COLLISION = 3
 GROUP_HELD = 4
-GROUP_FIXTURES = 5
+#: Collision geometry that no camera draws: the finger pads' 12 capsules and box per finger,
+#: which the finger mesh stands for in images. On a CPU rasterizer every geom costs a draw
+#: call (~0.1 ms), and these 26 draws, mostly hidden behind the hand, were a third of a
+#: depth frame.
+GROUP_UNRENDERED = 5
 
 
 @dataclass
@@ -166,6 +172,8 @@ def load_panda_spec(cfg: RobotConfig | None = None) -> mujoco.MjSpec:
             # see-through robot that the depth image (and a real camera) sees as solid.
             geom.rgba[3] = 1.0
 
+    _draw_fingers_as_meshes(spec)
+
     for i, name in enumerate(ARM_JOINTS):
         joint = spec.joint(name)
         # MuJoCo 4 damping is a polynomial in velocity; only the linear term is used.
@@ -191,6 +199,37 @@ def load_panda_spec(cfg: RobotConfig | None = None) -> mujoco.MjSpec:
         servo.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         servo.forcerange = [-cfg.finger_force_limit, cfg.finger_force_limit]
     return spec
+
+
+def _draw_fingers_as_meshes(spec: mujoco.MjSpec) -> None:
+    """Show the fingers in collision-geometry images by their mesh, not their pad capsules.
+
+    The pads' collision geoms move to :data:`GROUP_UNRENDERED` (they still collide), and a
+    massless, non-colliding copy of each finger's visual mesh joins
+    :data:`GROUP_ROBOT_COLLISION`. The mesh is the real finger's outline, so images are
+    closer to a real camera's; the pads lie within it to a few millimetres.
+    """
+    for name in FINGER_BODIES:
+        body = spec.body(name)
+        visual = None
+        for geom in body.geoms:
+            if geom.contype or geom.conaffinity:
+                geom.group = GROUP_UNRENDERED
+            elif geom.type == mujoco.mjtGeom.mjGEOM_MESH and geom.group == GROUP_ROBOT_VISUAL:
+                visual = geom
+        if visual is None:
+            raise ValueError(f"unexpected Franka asset: no visual mesh on {name}")
+        body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=visual.meshname,
+            pos=visual.pos,
+            quat=visual.quat,
+            contype=0,
+            conaffinity=0,
+            mass=0.0,
+            group=GROUP_ROBOT_COLLISION,
+            rgba=[0.5, 0.6, 0.7, 1.0],
+        )
 
 
 def robot_body_ids(model: mujoco.MjModel) -> np.ndarray:

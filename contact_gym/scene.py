@@ -23,6 +23,7 @@ HELD_BODY = "held_object"
 HELD_GEOM = "held_object_geom"
 TABLE_GEOM = "table"
 FLOOR_GEOM = "floor"
+FLOOR_HALF_THICKNESS = 0.05  # m; the floor box's top face is at SceneConfig.floor_height
 TARGET_BODY = "ee_target"
 TARGET_SITE = "ee_target_site"
 
@@ -67,7 +68,7 @@ class SceneConfig:
     table_friction:
         Table sliding friction (not randomized in the paper).
     floor_height:
-        Height of the floor plane below the table top, m (catches objects that fall off).
+        Height of the floor's top face below the table top, m (catches objects that fall off).
     settle_time:
         Simulated seconds during which the objects settle before the episode starts.
     """
@@ -275,11 +276,13 @@ def add_table(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         conaffinity=robot.WORLD_CONAFFINITY,
         group=robot.GROUP_TABLE,
     )
+    # A box, not a plane: a CPU rasterizer spends ~1.4 ms a frame on a plane's grid of
+    # quads, and a plane is a narrow-phase candidate of every geom each physics step.
     spec.worldbody.add_geom(
         name=FLOOR_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[4.0, 4.0, 0.1],
-        pos=[0.0, 0.0, cfg.floor_height],
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[4.0, 4.0, FLOOR_HALF_THICKNESS],
+        pos=[0.0, 0.0, cfg.floor_height - FLOOR_HALF_THICKNESS],
         rgba=[0.3, 0.3, 0.32, 1.0],
         contype=robot.WORLD_CONTYPE,
         conaffinity=robot.WORLD_CONAFFINITY,

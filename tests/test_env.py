@@ -272,6 +272,27 @@ def test_held_object_never_collides_with_robot_by_construction(small_env):
             assert not collides, mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
 
 
+@pytest.mark.parametrize("geometry", ["collision", "visual"])
+def test_images_show_each_finger_by_its_mesh_and_never_its_pad_capsules(geometry):
+    """The pads' 26 collision geoms still collide but are never drawn (each one a draw call
+    on a CPU rasterizer); in both geometry kinds one massless mesh per finger is drawn."""
+    env = ContactPandaEnv(**SMALL, camera_config=camera.CameraConfig(**SMALL, geometry=geometry))
+    env.reset(seed=0)
+    m, drawn = env.model, set(env._groups)
+    assert robot.GROUP_UNRENDERED not in drawn
+    for name in robot.FINGER_BODIES:
+        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body(name).id]
+        colliding = [g for g in geoms if m.geom_contype[g] or m.geom_conaffinity[g]]
+        shown = [g for g in geoms if m.geom_group[g] in drawn]
+        assert len(colliding) >= 2
+        assert all(m.geom_group[g] == robot.GROUP_UNRENDERED for g in colliding)
+        assert len(shown) == 1
+        g = shown[0]
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+        assert m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0
+    env.close()
+
+
 def test_depth_does_not_depend_on_rendering_rgb():
     """The same state gives the same depth image whether RGB is rendered with it or not
     (transparent geoms would be skipped by the colour pass's depth writes)."""
