@@ -184,17 +184,21 @@ def calibrate_checkpoint(
     Raises
     ------
     ValueError
-        An episode the checkpoint trained or was validated on (by episode id), or no episodes.
+        An episode the checkpoint trained or was validated on (by env seed where both
+        datasets' base seeds are known, else by id), or no episodes.
     """
-    from perception.data import ContactFrameDataset
+    from perception.data import ContactFrameDataset, Manifest, shared_episodes
 
     ckpt: Checkpoint = load_checkpoint(path)
     episodes = sorted({int(e) for e in episodes})
     if not episodes:
         raise ValueError("calibrate_checkpoint: no calibration episodes")
     info = ckpt.train_info
+    data_seed = Manifest.load(data).config.get("seed")
     for key in ("train_episodes", "val_episodes"):
-        used = sorted(set(episodes) & {int(e) for e in info.get(key, [])})
+        used = sorted(
+            shared_episodes(episodes, data_seed, info.get(key, []), info.get("data_seed"))
+        )
         if used:
             raise ValueError(
                 f"calibration episodes {used[:10]} are among the checkpoint's {key}: calibrate "
@@ -219,6 +223,7 @@ def calibrate_checkpoint(
     record = {
         **cal.to_dict(),
         "data": str(data),
+        "data_seed": data_seed,
         "episodes": episodes,
         "bf16": bf16,
         "depth_noise": depth_noise,

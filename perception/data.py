@@ -85,7 +85,7 @@ import platform
 import re
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -117,6 +117,7 @@ __all__ = [
     "record_from_shard",
     "sha256_file",
     "shard_name",
+    "shared_episodes",
     "split_episodes",
     "tmp_name",
     "verify_dataset",
@@ -362,6 +363,20 @@ def contact_tolerance_of(config: dict[str, Any]) -> float:
 def episode_seed(base_seed: int, episode_id: int) -> int:
     """Seed of ``env.reset`` for an episode: ``base_seed * 100003 + episode_id``."""
     return int(base_seed) * SEED_STRIDE + int(episode_id)
+
+
+def shared_episodes(
+    ids: Iterable[int], seed: int | None, other_ids: Iterable[int], other_seed: int | None
+) -> set[int]:
+    """The ids of ``ids`` (of data with base seed ``seed``) that are episodes of ``other_ids``.
+
+    An episode is its env seed, so the same ids of data generated from another base seed are
+    other episodes. Where either base seed is unknown (None: not recorded), ids are compared.
+    """
+    if seed is None or other_seed is None:
+        return {int(e) for e in ids} & {int(e) for e in other_ids}
+    others = {episode_seed(other_seed, e) for e in other_ids}
+    return {int(e) for e in ids if episode_seed(seed, e) in others}
 
 
 def policy_seed(ep_seed: int) -> int:

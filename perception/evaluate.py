@@ -40,7 +40,7 @@ from perception.ablate import (  # noqa: E402
     markdown_table,
 )
 from perception.checkpoint import Checkpoint, CheckpointError, load_checkpoint  # noqa: E402
-from perception.data import CorruptDataError  # noqa: E402
+from perception.data import CorruptDataError, Manifest, shared_episodes  # noqa: E402
 from perception.metrics import (  # noqa: E402
     FALSE_POSITIVE_KINDS,
     MetricsConfig,
@@ -60,8 +60,15 @@ def _label(ckpt: Checkpoint, path: Path) -> str:
     return f"{name} ({path.parent.name}/{path.name})"
 
 
-def held_out_episodes(ckpts: Sequence[Checkpoint], episodes: Sequence[int] | None) -> list[int]:
+def held_out_episodes(
+    ckpts: Sequence[Checkpoint], episodes: Sequence[int] | None, data_seed: int | None = None
+) -> list[int]:
     """The test episodes: ``episodes``, else the validation episodes all ``ckpts`` recorded.
+
+    ``data_seed`` is the base seed of the test data (its manifest's ``config["seed"]``):
+    episodes are compared by env seed with those a checkpoint trained or was calibrated on
+    where both seeds are known (``train_info["data_seed"]``, ``calibration["data_seed"]``),
+    else by id.
 
     Raises
     ------
@@ -79,17 +86,25 @@ def held_out_episodes(ckpts: Sequence[Checkpoint], episodes: Sequence[int] | Non
         episodes = list(next(iter(recorded)))
     test = {int(e) for e in episodes}
     for c in ckpts:
-        uses = [("trained", c.train_info.get("train_episodes") or ())]
-        cal = c.train_info.get("calibration")
+        info = c.train_info
+        uses = [("trained", info.get("train_episodes") or (), info.get("data_seed"))]
+        cal = info.get("calibration")
         while cal:  # every calibration of the chain
-            uses.append(("calibrated", cal.get("episodes") or ()))
+            uses.append(("calibrated", cal.get("episodes") or (), cal.get("data_seed")))
             cal = cal.get("previous")
-        for what, used in uses:
-            leak = test & {int(e) for e in used}
+        for what, used, used_seed in uses:
+            leak = shared_episodes(test, data_seed, used, used_seed)
             if leak:
+                how = (
+                    ""
+                    if data_seed is not None and used_seed is not None
+                    else " (compared by episode id: the base seed of "
+                    + ("the test data" if data_seed is None else "the checkpoint's data")
+                    + " is not recorded)"
+                )
                 raise ValueError(
                     f"{c.path}: {what} on test episodes {sorted(leak)[:10]}"
-                    f"{' ...' if len(leak) > 10 else ''}"
+                    f"{' ...' if len(leak) > 10 else ''}{how}"
                 )
     return sorted(test)
 
@@ -145,7 +160,7 @@ def evaluate_checkpoints(
     """
     paths = [Path(p) for p in paths]
     ckpts = [load_checkpoint(p) for p in paths]
-    test_ids = held_out_episodes(ckpts, episodes)
+    test_ids = held_out_episodes(ckpts, episodes, Manifest.load(data).config.get("seed"))
     warnings = label_mismatches(ckpts, paths, [data, shifted_data])
     for w in warnings:
         log.warning("warning: %s", w)

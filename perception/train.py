@@ -699,6 +699,8 @@ def _load_datasets(
     gen = dict(getattr(manifest, "config", {}) or {})
     info = {
         "data": str(cfg.data),
+        # Episode ids name episodes only with the data's base seed (perception.evaluate).
+        "data_seed": gen.get("seed"),
         "train_episodes": [int(i) for i in train_ids],
         "val_episodes": [int(i) for i in val_ids],
         # How the data's flow was computed: the predictor must compute it the same way.
@@ -958,6 +960,7 @@ def _train(
             # So an evaluation can refuse test frames the model was trained on.
             "train_episodes",
             "val_episodes",
+            "data_seed",
             "contact_tolerance",
         )
         info = {k: result[k] for k in keep if k in result}

@@ -160,6 +160,25 @@ def test_held_out_episodes_rules() -> None:
     for leak in ([7], [6]):
         with pytest.raises(ValueError, match=rf"calibrated on test episodes \[{leak[0]}\]"):
             held_out_episodes([c], [3, *leak])
+    # With the base seeds of both datasets known, episodes are compared by env seed.
+    s0 = SimpleNamespace(train_info={**a.train_info, "data_seed": 0}, path="s0")
+    assert held_out_episodes([s0], [0, 1], data_seed=7) == [0, 1]
+    with pytest.raises(ValueError, match=r"trained on test episodes \[1\]$"):
+        held_out_episodes([s0], [1, 5], data_seed=0)
+    with pytest.raises(ValueError, match="compared by episode id: the base seed of the test"):
+        held_out_episodes([s0], [1], data_seed=None)
+    with pytest.raises(ValueError, match="compared by episode id: the base seed of the check"):
+        held_out_episodes([a], [1], data_seed=7)
+
+
+def test_shared_episodes_compares_env_seeds() -> None:
+    from perception.data import SEED_STRIDE, shared_episodes
+
+    assert shared_episodes([0, 1, 2], 3, [1, 2], 3) == {1, 2}
+    assert shared_episodes([0, 1, 2], 3, [1, 2], 4) == set()
+    # Different ids can be one episode: id SEED_STRIDE of seed 0 is id 0 of seed 1.
+    assert shared_episodes([SEED_STRIDE], 0, [0], 1) == {SEED_STRIDE}
+    assert shared_episodes([1, 2], None, [2], 9) == {2}
 
 
 def test_calibrated_ablation_scores_the_validation_offset(datasets, tmp_path: Path) -> None:

@@ -131,3 +131,19 @@ def test_calibrate_checkpoint_end_to_end(tmp_path) -> None:
     info2 = load_checkpoint(noisy).train_info["calibration"]
     assert info2["depth_noise"] == "tof" and info2["previous"]["offset"] == info["offset"]
     assert info2["total_offset"] == pytest.approx(info["offset"] + cal2.offset)
+    # Episode ids name episodes together with the data's base seed: episode 0 of data made
+    # from seed 5 is not the training episode 0 of seed 0, for calibration and evaluation.
+    assert result["data_seed"] == 0 and info["data_seed"] == 0
+    other = tmp_path / "seed5"
+    assert generate(["--episodes", "1", "--seed", "5", "--out", str(other), *tiny]) == 0
+    assert 0 in result["train_episodes"] + result["val_episodes"]
+    moved, _ = calibrate_checkpoint(
+        out, str(other), [0], tmp_path / "cal5.pt", offsets=offsets, progress=False
+    )
+    assert load_checkpoint(moved).train_info["calibration"]["data_seed"] == 5
+    from perception.evaluate import evaluate_checkpoints
+
+    scored = evaluate_checkpoints([out], str(other), episodes=[0], progress=False)
+    assert scored["results"]["sim"]
+    with pytest.raises(ValueError, match=r"calibrated on test episodes \[2\]"):
+        evaluate_checkpoints([out], str(data), episodes=[2], progress=False)
