@@ -78,6 +78,8 @@ __all__ = [
 
 Task = tuple[int, list[int]]
 LOCK_NAME = ".generate.lock"
+#: Seconds between a worker's progress messages (the first frame is reported at once).
+PROGRESS_INTERVAL_S = 0.2
 
 
 # ---------------------------------------------------------------------------- output dir
@@ -290,8 +292,24 @@ def _worker_main(cfg, out_dir, tasks, results, parent_pid) -> None:
     def abort() -> bool:
         return _stop_requested or os.getppid() != parent_pid
 
+    # Frames are reported in batches: a message per frame woke the parent ~100 times a
+    # second per worker, and with as many workers as cores it took time from them.
+    unreported = 0
+    last_report = time.monotonic()
+
     def progress(n: int) -> None:
-        results.put(("progress", n))
+        nonlocal unreported, last_report
+        unreported += n
+        now = time.monotonic()
+        if now - last_report >= PROGRESS_INTERVAL_S:
+            flush_progress()
+            last_report = now
+
+    def flush_progress() -> None:
+        nonlocal unreported
+        if unreported:
+            results.put(("progress", unreported))
+            unreported = 0
 
     pid = os.getpid()
     try:
@@ -313,6 +331,7 @@ def _worker_main(cfg, out_dir, tasks, results, parent_pid) -> None:
             except Exception:
                 results.put(("error", chunk_index, traceback.format_exc()))
                 return
+            flush_progress()
             results.put(("done", rec, pid))
     finally:
         close_cached_envs()

@@ -295,6 +295,17 @@ def test_same_seed_identical_and_independent_of_workers(dataset_dir: Path, tmp_p
         assert not np.array_equal(f["episodes/000000/depth"][0], g["episodes/000000/depth"][0])
 
 
+def test_worker_progress_reports_add_up_to_the_frames_written(tmp_path: Path) -> None:
+    from perception.generate import LocalProcessBackend
+
+    reported, done = [], []
+    chunks = plan_chunks(CFG)
+    LocalProcessBackend(2).run(CFG, chunks, str(tmp_path), reported.append, done.append)
+    assert len(done) == len(chunks)
+    # Workers batch their progress messages; the last batch of a chunk must not be lost.
+    assert sum(reported) == sum(r.num_frames for r in done) == EPISODES * FRAMES
+
+
 def test_diverged_episode_stops_before_bad_frame(tmp_path: Path, monkeypatch) -> None:
     from contact_gym.envs.contact_panda import ContactPandaEnv
 
