@@ -37,6 +37,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.wrappers import Im2ContactObservation
 from perception.predictor import Im2Contact
+from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
 
 #: Seeds at and above this are never used for training.
@@ -142,31 +143,67 @@ def _shown(env: gym.Env) -> np.ndarray | None:
     return None
 
 
-def evaluate_saved(args, out: Path) -> dict:
-    """Evaluate ``out/model.zip`` with its ``vecnormalize.pkl``; updates ``out/eval.json``."""
+def _observation_source(contact: str, model_map: str | None) -> str:
+    return f"{contact}_{model_map}" if contact == "model" and model_map else contact
+
+
+def evaluate_saved(args, out: Path, image_size_given: bool) -> dict:
+    """Evaluate ``out/model.zip`` with its ``vecnormalize.pkl``.
+
+    Evaluated with the contact source it was trained with, the result updates
+    ``out/eval.json``; with another (e.g. a ground-truth agent fed the model's contacts), it
+    goes to ``out/eval_<source>.json`` and the training's own result is kept. The camera
+    size is the training's (recorded in ``eval.json``): the EE pixel and the heatmap crop
+    are in image pixels, so another size would feed the agent other observations.
+    """
     for name in ("model.zip", "vecnormalize.pkl"):
         if not (out / name).is_file():
             raise FileNotFoundError(f"--eval-only needs {out / name} from a training run")
+    path = out / "eval.json"
+    trained = json.loads(path.read_text()) if path.is_file() else {}
+    trained_size = trained.get("image_size")
+    if trained_size is not None:
+        trained_size = tuple(trained_size)
+        if not image_size_given:
+            args.image_size = trained_size
+        elif args.image_size != trained_size:
+            raise ValueError(
+                f"--image-size {args.image_size[0]} {args.image_size[1]}: the agent in {out} "
+                f"was trained on {trained_size[0]}x{trained_size[1]} images (eval.json), and "
+                "its EE pixel and contact heatmap are in image pixels; evaluate at that size"
+            )
+    trained_contact = trained.get("contact", args.contact)
+    if (trained_contact == "none") != (args.contact == "none"):
+        raise ValueError(
+            f"--contact {args.contact}: the agent in {out} was trained with --contact "
+            f"{trained_contact}; an agent trained with contact observations needs a source of "
+            "them (ground_truth or model), one trained without needs --contact none"
+        )
+    model_map = args.model_map if args.contact == "model" else None
+    source = _observation_source(args.contact, model_map)
+    trained_source = _observation_source(trained_contact, trained.get("model_map"))
+    if source != trained_source:
+        path = out / f"eval_{source}.json"
     model = PPO.load(out / "model.zip", device="cpu")
     dummy = DummyVecEnv(
         [lambda: make_env(args.task, args.contact, args.image_size, args.model_map)]
     )
     stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
-    video = None if args.no_video else out / "eval.mp4"
+    video = None if args.no_video else path.with_suffix(".mp4")
     result = evaluate(model, stats, args, args.eval_episodes, video)
     mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
     result["successes_mean_action"] = mean_action["successes"]
-    path = out / "eval.json"
-    previous = json.loads(path.read_text()) if path.is_file() else {}
-    keep = ("timesteps", "n_envs", "train_seconds")
-    result.update({k: previous[k] for k in keep if k in previous})
-    result.update(task=args.task, contact=args.contact, seed=args.seed)
-    path.write_text(json.dumps(result, indent=2))
+    keep = ("timesteps", "n_envs", "train_seconds", "image_size")
+    result.update({k: trained[k] for k in keep if k in trained})
+    result.update(task=args.task, contact=args.contact, model_map=model_map, seed=args.seed)
+    if source != trained_source:
+        result["trained_contact"] = trained_source
+    write_json(path, result)
     print(
-        f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "
-        f"(mean action: {result['success_rate_mean_action']:.0%}) over "
-        f"{args.eval_episodes} held-out seeds ({out})"
+        f"{args.task} contact={source} (trained with {trained_source}): success "
+        f"{result['success_rate']:.0%} (mean action: {result['success_rate_mean_action']:.0%}) "
+        f"over {args.eval_episodes} held-out seeds ({path})"
     )
     return result
 
@@ -195,13 +232,18 @@ def main(argv: list[str] | None = None) -> dict:
         nargs=2,
         default=None,
         metavar=("H", "W"),
-        help="camera image size; default 120 160 (240 320 for --contact model)",
+        help="camera image size; default 120 160 (240 320 for --contact model); with "
+        "--eval-only, the size the agent was trained at",
     )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
-        "--eval-only", action="store_true", help="skip training: evaluate the model saved in --out"
+        "--eval-only",
+        action="store_true",
+        help="skip training: evaluate the model saved in --out, with --contact as given (another "
+        "source than the training's writes eval_<source>.json)",
     )
     args = parser.parse_args(argv)
+    image_size_given = args.image_size is not None
     if args.image_size is None:
         args.image_size = (240, 320) if args.contact == "model" else (120, 160)
     args.image_size = tuple(args.image_size)
@@ -210,7 +252,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
 
     if args.eval_only:
-        return evaluate_saved(args, out)
+        return evaluate_saved(args, out, image_size_given)
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
@@ -260,10 +302,11 @@ def main(argv: list[str] | None = None) -> dict:
         timesteps=args.timesteps,
         n_envs=args.n_envs,
         seed=args.seed,
+        image_size=list(args.image_size),
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )
-    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    write_json(out / "eval.json", result)
     print(
         f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "
         f"(mean action: {result['success_rate_mean_action']:.0%}) over "

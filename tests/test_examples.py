@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
@@ -37,6 +38,29 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path):
         ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
     assert again["timesteps"] == 64
+
+
+def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
+    out = ["--out", str(tmp_path)]
+    train_ppo.main(
+        ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+        + ["--image-size", "240", "320", *out]
+    )
+    trained = json.loads((tmp_path / "eval.json").read_text())
+    assert trained["image_size"] == [240, 320] and trained["contact"] == "ground_truth"
+    # The ground-truth agent fed the model's contacts, at its own image size.
+    swapped = train_ppo.main(
+        ["--eval-only", "--contact", "model", "--model-map", "peaks", "--eval-episodes", "1"]
+        + ["--no-video", *out]
+    )
+    saved = json.loads((tmp_path / "eval_model_peaks.json").read_text())
+    assert saved["trained_contact"] == "ground_truth" and saved["model_map"] == "peaks"
+    assert saved["success_rate"] == swapped["success_rate"] and saved["timesteps"] == 64
+    assert json.loads((tmp_path / "eval.json").read_text()) == trained
+    with pytest.raises(ValueError, match="trained on 240x320 images"):
+        train_ppo.main(["--eval-only", "--image-size", "120", "160", "--no-video", *out])
+    with pytest.raises(ValueError, match="trained with --contact ground_truth"):
+        train_ppo.main(["--eval-only", "--contact", "none", "--no-video", *out])
 
 
 def test_rollout_with_model_predictions(tmp_path):
