@@ -56,7 +56,11 @@ class Im2ContactObservation(gym.ObservationWrapper):
     predictor:
         An ``Im2Contact`` instance for ``source="model"``; None loads the shipped weights.
     heatmap:
-        ``"crop"`` (the 90x110 EE window) or ``"full"`` (the whole frame).
+        ``"crop"`` (a window centred on the EE pixel) or ``"full"`` (the whole frame).
+    crop_size:
+        (rows, cols) of the crop window, px of the camera image; default the paper's 90x110.
+        The window is in pixels, so at twice the image size it covers a quarter of the scene
+        (scale it with the image to keep the area).
     heatmap_size:
         (rows, cols) the heatmap is resized to, px.
     top_k:
@@ -83,6 +87,7 @@ class Im2ContactObservation(gym.ObservationWrapper):
         predictor: Any | None = None,
         heatmap: str = "crop",
         heatmap_size: tuple[int, int] = (45, 55),
+        crop_size: tuple[int, int] = CROP_SIZE,
         top_k: int = 5,
         drop_keys: tuple[str, ...] = (),
         match_threshold_px: float = 15.0,
@@ -112,6 +117,14 @@ class Im2ContactObservation(gym.ObservationWrapper):
 
         base = env.unwrapped
         self.image_hw = (base.camera_cfg.height, base.camera_cfg.width)
+        self.crop_size = tuple(int(c) for c in crop_size)
+        if len(self.crop_size) != 2 or not all(
+            0 < c <= n for c, n in zip(self.crop_size, self.image_hw, strict=True)
+        ):
+            raise ValueError(
+                f"crop_size must be (rows, cols) within the {self.image_hw[0]}x"
+                f"{self.image_hw[1]} image, got {crop_size}"
+            )
         entries = {k: v for k, v in env.observation_space.spaces.items() if k not in drop_keys}
         entries["contact_heatmap"] = spaces.Box(0.0, 1.0, self.heatmap_size, np.float32)
         entries["contact_points"] = spaces.Box(-1e3, 1e3, (self.top_k, 6), np.float32)
@@ -195,8 +208,8 @@ class Im2ContactObservation(gym.ObservationWrapper):
 
     def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
         if self.heatmap_mode == "crop":
-            top, left = crop_top_left(ee_uv, self.image_hw)
-            prob = prob[top : top + CROP_SIZE[0], left : left + CROP_SIZE[1]]
+            top, left = crop_top_left(ee_uv, self.image_hw, self.crop_size)
+            prob = prob[top : top + self.crop_size[0], left : left + self.crop_size[1]]
         rows, cols = self.heatmap_size
         # INTER_AREA keeps the mass of sharp peaks when shrinking.
         resized = cv2.resize(prob.astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA)

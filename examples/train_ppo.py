@@ -45,9 +45,17 @@ EVAL_SEED_BASE = 1_000_000
 
 
 def make_env(
-    task: str, contact: str, image_size: tuple[int, int] | None, model_map: str = "probability"
+    task: str,
+    contact: str,
+    image_size: tuple[int, int] | None,
+    model_map: str = "probability",
+    heatmap_crop: tuple[int, int] | None = None,
 ):
-    """The task env as the agent sees it: actions in [-1, 1], contact observations added."""
+    """The task env as the agent sees it: actions in [-1, 1], contact observations added.
+
+    ``heatmap_crop``: (rows, cols) of the contact heatmap's window around the EE, px;
+    None: the wrapper's default (90x110).
+    """
     kwargs = {"obs_keys": ("proprio", "ee_pixel")}
     if image_size is not None:
         kwargs["height"], kwargs["width"] = image_size
@@ -56,13 +64,20 @@ def make_env(
     # clipped to a corner. The agent acts in [-1, 1] instead.
     ones = np.ones(env.action_space.shape, dtype=np.float32)
     env = RescaleAction(env, -ones, ones)
+    crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
     if contact == "model":
         # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
         predictor = Im2Contact.from_pretrained(threads=1, bf16=True)
-        env = Im2ContactObservation(env, source="model", predictor=predictor, model_map=model_map)
+        env = Im2ContactObservation(
+            env, source="model", predictor=predictor, model_map=model_map, **crop
+        )
     elif contact == "ground_truth":
-        env = Im2ContactObservation(env, source="ground_truth")
+        env = Im2ContactObservation(env, source="ground_truth", **crop)
     return env
+
+
+def env_from_args(args):
+    return make_env(args.task, args.contact, args.image_size, args.model_map, args.heatmap_crop)
 
 
 def vector_keys(space: gym.spaces.Dict) -> list[str]:
@@ -98,7 +113,7 @@ def evaluate(
     The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
     stall where the task needs a search, so both are reported.
     """
-    venv = DummyVecEnv([lambda: make_env(args.task, args.contact, args.image_size, args.model_map)])
+    venv = DummyVecEnv([lambda: env_from_args(args)])
     venv = VecNormalize(
         venv, training=False, norm_reward=False, norm_obs_keys=vector_keys(venv.observation_space)
     )
@@ -161,16 +176,24 @@ def evaluate_saved(args, out: Path, image_size_given: bool) -> dict:
             raise FileNotFoundError(f"--eval-only needs {out / name} from a training run")
     path = out / "eval.json"
     trained = json.loads(path.read_text()) if path.is_file() else {}
-    trained_size = trained.get("image_size")
-    if trained_size is not None:
-        trained_size = tuple(trained_size)
-        if not image_size_given:
-            args.image_size = trained_size
-        elif args.image_size != trained_size:
+    # The EE pixel and the heatmap window are in image pixels: other sizes than the
+    # training's would feed the agent other observations.
+    for key, flag, given in (
+        ("image_size", "--image-size", image_size_given),
+        ("heatmap_crop", "--heatmap-crop", args.heatmap_crop is not None),
+    ):
+        recorded = trained.get(key)
+        if recorded is None:
+            continue
+        recorded = tuple(recorded)
+        if not given:
+            setattr(args, key, recorded)
+        elif tuple(getattr(args, key)) != recorded:
+            value = getattr(args, key)
             raise ValueError(
-                f"--image-size {args.image_size[0]} {args.image_size[1]}: the agent in {out} "
-                f"was trained on {trained_size[0]}x{trained_size[1]} images (eval.json), and "
-                "its EE pixel and contact heatmap are in image pixels; evaluate at that size"
+                f"{flag} {value[0]} {value[1]}: the agent in {out} was trained with "
+                f"{recorded[0]}x{recorded[1]} (eval.json), and its EE pixel and contact "
+                "heatmap are in image pixels; evaluate with that"
             )
     trained_contact = trained.get("contact", args.contact)
     if (trained_contact == "none") != (args.contact == "none"):
@@ -185,16 +208,14 @@ def evaluate_saved(args, out: Path, image_size_given: bool) -> dict:
     if source != trained_source:
         path = out / f"eval_{source}.json"
     model = PPO.load(out / "model.zip", device="cpu")
-    dummy = DummyVecEnv(
-        [lambda: make_env(args.task, args.contact, args.image_size, args.model_map)]
-    )
+    dummy = DummyVecEnv([lambda: env_from_args(args)])
     stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
     video = None if args.no_video else path.with_suffix(".mp4")
     result = evaluate(model, stats, args, args.eval_episodes, video)
     mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
     result["successes_mean_action"] = mean_action["successes"]
-    keep = ("timesteps", "n_envs", "train_seconds", "image_size")
+    keep = ("timesteps", "n_envs", "train_seconds", "image_size", "heatmap_crop")
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(task=args.task, contact=args.contact, model_map=model_map, seed=args.seed)
     if source != trained_source:
@@ -235,6 +256,15 @@ def main(argv: list[str] | None = None) -> dict:
         help="camera image size; default 120 160 (240 320 for --contact model); with "
         "--eval-only, the size the agent was trained at",
     )
+    parser.add_argument(
+        "--heatmap-crop",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("H", "W"),
+        help="contact heatmap window around the EE, px; default 90 110 (the paper's). It is "
+        "in pixels: scale it with --image-size to keep the scene area it shows",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -256,7 +286,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
-        lambda: make_env(args.task, args.contact, args.image_size, args.model_map),
+        lambda: env_from_args(args),
         n_envs=args.n_envs,
         seed=args.seed,
         vec_env_cls=vec_cls,
@@ -303,6 +333,7 @@ def main(argv: list[str] | None = None) -> dict:
         n_envs=args.n_envs,
         seed=args.seed,
         image_size=list(args.image_size),
+        heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

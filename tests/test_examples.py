@@ -57,7 +57,7 @@ def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_pat
     assert saved["trained_contact"] == "ground_truth" and saved["model_map"] == "peaks"
     assert saved["success_rate"] == swapped["success_rate"] and saved["timesteps"] == 64
     assert json.loads((tmp_path / "eval.json").read_text()) == trained
-    with pytest.raises(ValueError, match="trained on 240x320 images"):
+    with pytest.raises(ValueError, match="trained with 240x320"):
         train_ppo.main(["--eval-only", "--image-size", "120", "160", "--no-video", *out])
     with pytest.raises(ValueError, match="trained with --contact ground_truth"):
         train_ppo.main(["--eval-only", "--contact", "none", "--no-video", *out])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -64,6 +65,27 @@ def test_wrapper_rejects_bad_arguments():
         Im2ContactObservation(env, source="oracle")
     with pytest.raises(ValueError, match="heatmap"):
         Im2ContactObservation(env, heatmap="half")
+    with pytest.raises(ValueError, match=r"crop_size .* within the 120x160 image"):
+        Im2ContactObservation(env, crop_size=(130, 50))
+    with pytest.raises(ValueError, match="crop_size"):
+        Im2ContactObservation(env, crop_size=(0, 50))
+    env.close()
+
+
+def test_heatmap_is_the_crop_size_window_around_the_ee_resized():
+    env = _wrapped(source="ground_truth", crop_size=(60, 80), heatmap_size=(30, 40))
+    obs, info = env.reset(seed=0)
+    policy = OUExplorationPolicy(seed=0)
+    policy.reset(env.unwrapped.ee_pose()[0])
+    compared_with_contact = 0
+    for _ in range(80):
+        obs, _, _, _, info = env.step(policy.act(env))
+        top, left = crop_top_left(info["ee_pixel"], (120, 160), (60, 80))
+        window = info["contact_heatmap"][top : top + 60, left : left + 80]
+        expected = cv2.resize(window, (40, 30), interpolation=cv2.INTER_AREA)
+        np.testing.assert_allclose(obs["contact_heatmap"], np.clip(expected, 0, 1), atol=1e-6)
+        compared_with_contact += bool(window.max() > 0.1)
+    assert compared_with_contact, "no contact inside the window in 80 exploration frames"
     env.close()
 
 
