@@ -76,6 +76,13 @@ def make_env(
     return env
 
 
+def default_image_size(args) -> tuple[int, int]:
+    """``--image-size`` as given, else 120x160 (240x320 for the model, its input size)."""
+    if args.image_size is not None:
+        return tuple(args.image_size)
+    return (240, 320) if args.contact == "model" else (120, 160)
+
+
 def env_from_args(args):
     return make_env(args.task, args.contact, args.image_size, args.model_map, args.heatmap_crop)
 
@@ -162,7 +169,7 @@ def _observation_source(contact: str, model_map: str | None) -> str:
     return f"{contact}_{model_map}" if contact == "model" and model_map else contact
 
 
-def evaluate_saved(args, out: Path, image_size_given: bool) -> dict:
+def evaluate_saved(args, out: Path) -> dict:
     """Evaluate ``out/model.zip`` with its ``vecnormalize.pkl``.
 
     Evaluated with the contact source it was trained with, the result updates
@@ -178,23 +185,20 @@ def evaluate_saved(args, out: Path, image_size_given: bool) -> dict:
     trained = json.loads(path.read_text()) if path.is_file() else {}
     # The EE pixel and the heatmap window are in image pixels: other sizes than the
     # training's would feed the agent other observations.
-    for key, flag, given in (
-        ("image_size", "--image-size", image_size_given),
-        ("heatmap_crop", "--heatmap-crop", args.heatmap_crop is not None),
-    ):
-        recorded = trained.get(key)
+    for key, flag in (("image_size", "--image-size"), ("heatmap_crop", "--heatmap-crop")):
+        recorded, value = trained.get(key), getattr(args, key)
         if recorded is None:
             continue
         recorded = tuple(recorded)
-        if not given:
+        if value is None:
             setattr(args, key, recorded)
-        elif tuple(getattr(args, key)) != recorded:
-            value = getattr(args, key)
+        elif tuple(value) != recorded:
             raise ValueError(
                 f"{flag} {value[0]} {value[1]}: the agent in {out} was trained with "
                 f"{recorded[0]}x{recorded[1]} (eval.json), and its EE pixel and contact "
                 "heatmap are in image pixels; evaluate with that"
             )
+    args.image_size = default_image_size(args)
     trained_contact = trained.get("contact", args.contact)
     if (trained_contact == "none") != (args.contact == "none"):
         raise ValueError(
@@ -273,16 +277,13 @@ def main(argv: list[str] | None = None) -> dict:
         "source than the training's writes eval_<source>.json)",
     )
     args = parser.parse_args(argv)
-    image_size_given = args.image_size is not None
-    if args.image_size is None:
-        args.image_size = (240, 320) if args.contact == "model" else (120, 160)
-    args.image_size = tuple(args.image_size)
     out = args.out or Path("outputs") / f"ppo_{args.task}_{args.contact}_seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
 
     if args.eval_only:
-        return evaluate_saved(args, out, image_size_given)
+        return evaluate_saved(args, out)
+    args.image_size = default_image_size(args)
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
