@@ -188,21 +188,32 @@ def calibrate_checkpoint(
         datasets' base seeds are known, else by id), or no episodes.
     """
     from perception.data import ContactFrameDataset, Manifest, shared_episodes
+    from perception.evaluate import episode_uses
 
     ckpt: Checkpoint = load_checkpoint(path)
     episodes = sorted({int(e) for e in episodes})
     if not episodes:
         raise ValueError("calibrate_checkpoint: no calibration episodes")
     info = ckpt.train_info
-    data_seed = Manifest.load(data).config.get("seed")
-    for key in ("train_episodes", "val_episodes"):
+    gen = Manifest.load(data).config
+    data_seed, data_task = gen.get("seed"), gen.get("task")
+    val_use = (
+        "validated",
+        info.get("val_episodes", []),
+        info.get("data_seed"),
+        info.get("data_task"),
+    )
+    # Trained on, by this checkpoint or the one it was fine-tuned from, or validated on;
+    # calibrating again on an earlier calibration's episodes is allowed.
+    trained = [use for use in episode_uses(info) if use[0] == "trained"]
+    for what, used_ids, used_seed, used_task in [*trained, val_use]:
         used = sorted(
-            shared_episodes(episodes, data_seed, info.get(key, []), info.get("data_seed"))
+            shared_episodes(episodes, data_seed, used_ids, used_seed, data_task, used_task)
         )
         if used:
             raise ValueError(
-                f"calibration episodes {used[:10]} are among the checkpoint's {key}: calibrate "
-                "on episodes that neither trained nor scored the model"
+                f"calibration episodes {used[:10]} are episodes the checkpoint {what} on: "
+                "calibrate on episodes that neither trained nor scored the model"
             )
     mc = ckpt.model_config
     sigma = float(info.get("train_config", {}).get("heatmap_sigma", 1.25))
@@ -224,6 +235,7 @@ def calibrate_checkpoint(
         **cal.to_dict(),
         "data": str(data),
         "data_seed": data_seed,
+        "data_task": data_task,
         "episodes": episodes,
         "bf16": bf16,
         "depth_noise": depth_noise,

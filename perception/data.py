@@ -1,7 +1,9 @@
 """Contact-perception data: generation of HDF5 shards, the manifest, verification, dataset.
 
 Training data comes from ContactPanda rollouts under the OU exploration policy
-(:mod:`policies.exploration`, im2contact Appendix A). Episodes are grouped into *chunks*
+(:mod:`policies.exploration`, im2contact Appendix A), or, with ``GenerationConfig.task``,
+from a task env's rollouts under its noisy scripted baseline
+(:mod:`policies.noisy_scripted`), to fine-tune a model on that task. Episodes are grouped into *chunks*
 of ``episodes_per_shard`` contiguous episode ids; :func:`generate_chunk` renders one
 chunk into one shard file and is a pure function of ``(config, episode ids)``: the data do
 not depend on which worker or backend ran it (``perception.generate`` runs chunks on local
@@ -11,7 +13,8 @@ Seeds
 -----
 Episode ``e`` of a run with base seed ``s`` uses ``episode_seed(s, e) = s * 100003 + e``
 for ``env.reset(seed=...)`` and ``policy_seed(episode_seed)`` (a SeedSequence-derived
-integer, so the policy's noise is not the env's random stream) for the OU policy.
+integer, so the policy's noise is not the env's random stream) for the policy. An episode
+is named by its env and its env seed: a task's episode 3 is not ContactPanda-v0's.
 
 File format (``format_version`` 1)
 ----------------------------------
@@ -172,10 +175,34 @@ class GenerationAborted(RuntimeError):
 COMPRESSIONS: dict[str, tuple[int, int]] = {"zstd": (1, 22), "gzip": (0, 9), "none": (0, 9)}
 
 
-def _default_episode_frames() -> int:
+#: Task envs whose rollouts can be recorded (``GenerationConfig.task``): env id -> module and
+#: class names of the env and of its task config.
+TASK_ENVS: dict[str, tuple[str, str, str]] = {
+    "BookInsertion-v0": (
+        "contact_gym.envs.book_insertion",
+        "BookInsertionEnv",
+        "BookInsertionConfig",
+    ),
+    "ToolPush-v0": ("contact_gym.envs.tool_push", "ToolPushEnv", "ToolPushConfig"),
+    "ToolPoke-v0": ("contact_gym.envs.tool_poke", "ToolPokeEnv", "ToolPokeConfig"),
+}
+
+
+def _task_parts(task: str):
+    """(module, env class, task config class) of a :data:`TASK_ENVS` id."""
+    import importlib
+
+    module_name, env_name, config_name = TASK_ENVS[task]
+    module = importlib.import_module(module_name)
+    return module, getattr(module, env_name), getattr(module, config_name)
+
+
+def _default_episode_frames(task: str | None = None) -> int:
     from contact_gym.envs.contact_panda import EnvConfig
 
-    env_cfg = EnvConfig(action_mode="tick")
+    env_cfg = (
+        EnvConfig(action_mode="tick") if task is None else _task_parts(task)[0].default_env_config()
+    )
     return int(round(env_cfg.episode_seconds * env_cfg.frame_hz))
 
 
@@ -221,6 +248,13 @@ class GenerationConfig:
         Shift of the camera position (world frame, m), None for the default pose. The camera
         keeps looking at the same point, so this is a pose change of the whole test set, as
         after moving a real camera.
+    task:
+        None: ContactPanda-v0 (Appendix A's clutter and random held objects) under the OU
+        exploration policy. A task env id of :data:`TASK_ENVS` (``"ToolPoke-v0"``, ...):
+        that env with its default configs, driven by its scripted baseline with correlated
+        action noise and blind episodes (:class:`policies.noisy_scripted.NoisyScriptedPolicy`),
+        to fine-tune a model on a task's own objects and motions. Episodes then follow the
+        task's length and end early where the task terminates (success).
     """
 
     episodes: int = 1
@@ -237,9 +271,17 @@ class GenerationConfig:
     flow_quantum: float = 1.0 / 64.0
     size_range: tuple[float, float] | None = None
     camera_offset: tuple[float, float, float] | None = None
+    task: str | None = None
 
     def __post_init__(self) -> None:
-        full = _default_episode_frames()
+        if self.task is not None and self.task not in TASK_ENVS:
+            raise ValueError(
+                f"task must be None (ContactPanda-v0) or one of {sorted(TASK_ENVS)}, "
+                f"got {self.task!r}"
+            )
+        if self.task is not None and self.size_range is not None:
+            raise ValueError("size_range applies to ContactPanda-v0's objects, not to a task env")
+        full = _default_episode_frames(self.task)
         if self.frames_per_episode is None:
             object.__setattr__(self, "frames_per_episode", full)
         if self.episodes < 1:
@@ -294,6 +336,18 @@ class GenerationConfig:
         if self.camera_offset is not None:
             default = camera.CameraConfig()
             camera_kw["position"] = tuple(np.add(default.position, self.camera_offset).tolist())
+        if self.task is not None:
+            from contact_gym.envs import task as task_env
+
+            module, _, config_cls = _task_parts(self.task)
+            return {
+                "task_config": config_cls(),
+                "scene_config": task_env.default_scene_config(),
+                "camera_config": camera.CameraConfig(**camera_kw),
+                "robot_config": robot.RobotConfig(),
+                "impedance_config": task_env.default_impedance_config(),
+                "env_config": module.default_env_config(),
+            }
         return {
             "scene_config": scene.SceneConfig(**scene_kw),
             "camera_config": camera.CameraConfig(**camera_kw),
@@ -310,11 +364,17 @@ class GenerationConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able record of the config, including the environment and policy configs."""
-        from policies.exploration import OUConfig
-
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         env = {k: asdict(v) for k, v in self.env_configs().items()}
-        env["ou_config"] = asdict(OUConfig())
+        if self.task is None:
+            from policies.exploration import OUConfig
+
+            env["ou_config"] = asdict(OUConfig())
+        else:
+            from policies.noisy_scripted import ScriptedNoiseConfig
+
+            env["env_id"] = self.task
+            env["scripted_noise_config"] = asdict(ScriptedNoiseConfig())
         env["seed_rule"] = f"episode_seed = seed * {SEED_STRIDE} + episode_id"
         out["environment"] = env
         return _jsonable(out)
@@ -366,13 +426,22 @@ def episode_seed(base_seed: int, episode_id: int) -> int:
 
 
 def shared_episodes(
-    ids: Iterable[int], seed: int | None, other_ids: Iterable[int], other_seed: int | None
+    ids: Iterable[int],
+    seed: int | None,
+    other_ids: Iterable[int],
+    other_seed: int | None,
+    task: str | None = None,
+    other_task: str | None = None,
 ) -> set[int]:
     """The ids of ``ids`` (of data with base seed ``seed``) that are episodes of ``other_ids``.
 
-    An episode is its env seed, so the same ids of data generated from another base seed are
-    other episodes. Where either base seed is unknown (None: not recorded), ids are compared.
+    An episode is its env and its env seed: the same ids of data generated from another base
+    seed, or of another env (``task``, :attr:`GenerationConfig.task`; None is
+    ContactPanda-v0), are other episodes. Where either base seed is unknown (None: not
+    recorded), ids of the same env are compared.
     """
+    if task != other_task:
+        return set()
     if seed is None or other_seed is None:
         return {int(e) for e in ids} & {int(e) for e in other_ids}
     others = {episode_seed(other_seed, e) for e in other_ids}
@@ -380,7 +449,7 @@ def shared_episodes(
 
 
 def policy_seed(ep_seed: int) -> int:
-    """Seed of the OU policy of the episode with env seed ``ep_seed`` (a separate stream)."""
+    """Seed of the policy of the episode with env seed ``ep_seed`` (a separate stream)."""
     return int(np.random.SeedSequence([int(ep_seed), 1]).generate_state(1, np.uint32)[0])
 
 
@@ -590,6 +659,7 @@ def _get_env(cfg: GenerationConfig):
     # Everything the env is built from: a cached env of another scene or camera must not be
     # reused.
     key = (
+        cfg.task,
         cfg.obs_keys(),
         json.dumps(_jsonable({k: asdict(v) for k, v in cfg.env_configs().items()}), sort_keys=True),
     )
@@ -601,7 +671,8 @@ def _get_env(cfg: GenerationConfig):
         for old in _ENV_CACHE.values():
             old.close()
         _ENV_CACHE.clear()
-        env = ContactPandaEnv(obs_keys=cfg.obs_keys(), **cfg.env_configs())
+        env_cls = ContactPandaEnv if cfg.task is None else _task_parts(cfg.task)[1]
+        env = env_cls(obs_keys=cfg.obs_keys(), **cfg.env_configs())
         _ENV_CACHE[key] = env
     return env
 
@@ -687,7 +758,6 @@ def _write_episode(
 ) -> tuple[int, bool, int, int]:
     """Roll out and write one episode; returns (frames, diverged, contact, in-image frames)."""
     from contact_gym.envs.contact_panda import PROPRIO_SLICES
-    from policies.exploration import OUExplorationPolicy
 
     clock = time.perf_counter
     seed = episode_seed(cfg.seed, episode_id)
@@ -698,8 +768,19 @@ def _write_episode(
     t0 = clock()
     obs, info = env.reset(seed=seed)
     obj_ref = env.render_object_reference()
-    policy = OUExplorationPolicy(seed=p_seed)
-    policy.reset(obs["proprio"][PROPRIO_SLICES["ee_pos"]])
+    if cfg.task is None:
+        from policies.exploration import OUExplorationPolicy
+
+        ou = OUExplorationPolicy(seed=p_seed)
+        ou.reset(obs["proprio"][PROPRIO_SLICES["ee_pos"]])
+
+        def policy(obs, info):
+            return ou.act(env)
+    else:
+        from policies.noisy_scripted import NoisyScriptedPolicy
+
+        policy = NoisyScriptedPolicy(env, cfg.task)
+        policy.reset(seed=p_seed)
     t1 = clock()
     timing["reset"] += t1 - t0
 
@@ -721,7 +802,7 @@ def _write_episode(
         if abort is not None and abort():
             raise GenerationAborted(f"aborted in episode {episode_id}, frame {t}")
         t0 = clock()
-        obs, _, terminated, truncated, info = env.step(policy.act(env))
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
         t1 = clock()
         timing["step"] += t1 - t0
         if info.get("physics_diverged", False):

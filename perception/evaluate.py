@@ -60,15 +60,51 @@ def _label(ckpt: Checkpoint, path: Path) -> str:
     return f"{name} ({path.parent.name}/{path.name})"
 
 
+def episode_uses(info: dict[str, Any]) -> list[tuple[str, list[int], int | None, str | None]]:
+    """Every ``(what, episode ids, base seed, task)`` a checkpoint's weights have seen.
+
+    ``what`` is ``"trained"`` or ``"calibrated"``; the records are the checkpoint's own
+    training data, each calibration of its chain (``calibration["previous"]``) and, for a
+    fine-tuned checkpoint, the same of the checkpoint it started from (``init``).
+    """
+    uses = []
+    while info:
+        uses.append(
+            (
+                "trained",
+                list(info.get("train_episodes") or ()),
+                info.get("data_seed"),
+                info.get("data_task"),
+            )
+        )
+        cal = info.get("calibration")
+        while cal:
+            uses.append(
+                (
+                    "calibrated",
+                    list(cal.get("episodes") or ()),
+                    cal.get("data_seed"),
+                    cal.get("data_task"),
+                )
+            )
+            cal = cal.get("previous")
+        info = info.get("init") or {}
+    return uses
+
+
 def held_out_episodes(
-    ckpts: Sequence[Checkpoint], episodes: Sequence[int] | None, data_seed: int | None = None
+    ckpts: Sequence[Checkpoint],
+    episodes: Sequence[int] | None,
+    data_seed: int | None = None,
+    data_task: str | None = None,
 ) -> list[int]:
     """The test episodes: ``episodes``, else the validation episodes all ``ckpts`` recorded.
 
     ``data_seed`` is the base seed of the test data (its manifest's ``config["seed"]``):
     episodes are compared by env seed with those a checkpoint trained or was calibrated on
     where both seeds are known (``train_info["data_seed"]``, ``calibration["data_seed"]``),
-    else by id.
+    else by id; ``data_task`` is its env (``config["task"]``, None for ContactPanda-v0), and
+    episodes of another env are never shared (:func:`episode_uses`).
 
     Raises
     ------
@@ -86,14 +122,8 @@ def held_out_episodes(
         episodes = list(next(iter(recorded)))
     test = {int(e) for e in episodes}
     for c in ckpts:
-        info = c.train_info
-        uses = [("trained", info.get("train_episodes") or (), info.get("data_seed"))]
-        cal = info.get("calibration")
-        while cal:  # every calibration of the chain
-            uses.append(("calibrated", cal.get("episodes") or (), cal.get("data_seed")))
-            cal = cal.get("previous")
-        for what, used, used_seed in uses:
-            leak = shared_episodes(test, data_seed, used, used_seed)
+        for what, used, used_seed, used_task in episode_uses(c.train_info):
+            leak = shared_episodes(test, data_seed, used, used_seed, data_task, used_task)
             if leak:
                 how = (
                     ""
@@ -160,7 +190,8 @@ def evaluate_checkpoints(
     """
     paths = [Path(p) for p in paths]
     ckpts = [load_checkpoint(p) for p in paths]
-    test_ids = held_out_episodes(ckpts, episodes, Manifest.load(data).config.get("seed"))
+    gen = Manifest.load(data).config
+    test_ids = held_out_episodes(ckpts, episodes, gen.get("seed"), gen.get("task"))
     warnings = label_mismatches(ckpts, paths, [data, shifted_data])
     for w in warnings:
         log.warning("warning: %s", w)

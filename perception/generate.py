@@ -4,7 +4,9 @@ Usage::
 
     python -m perception.generate --episodes 1000 --workers 8 --out data/contacts
 
-Episodes run under the OU exploration policy and are written in chunks of
+Episodes run under the OU exploration policy (``--task ToolPoke-v0``: that task env under
+its noisy scripted baseline, frames to fine-tune a model on with ``perception.train
+--init``) and are written in chunks of
 ``--episodes-per-shard`` episodes to HDF5 shards (format: :mod:`perception.data`). Each
 chunk is :func:`perception.data.generate_chunk`, a pure function of the config and its
 episode ids, so the data do not depend on ``--workers`` or on the backend.
@@ -49,6 +51,7 @@ from perception.data import (
     FLOW_PRESETS,
     MANIFEST_NAME,
     SHARD_RE,
+    TASK_ENVS,
     TMP_RE,
     ConfigMismatchError,
     CorruptDataError,
@@ -565,7 +568,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m perception.generate",
         description="Generate contact-perception training data (HDF5 shards + manifest.json) "
-        "from ContactPanda rollouts under the OU exploration policy.",
+        "from ContactPanda rollouts under the OU exploration policy, or from a task env's "
+        "rollouts (--task).",
     )
     p.add_argument("--episodes", type=int, required=True, help="number of episodes")
     p.add_argument(
@@ -633,6 +637,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("DX", "DY", "DZ"),
         help="camera position shift, m (shifted sets)",
     )
+    p.add_argument(
+        "--task",
+        choices=sorted(TASK_ENVS),
+        default=None,
+        help="record this task env under its noisy scripted baseline instead of "
+        "ContactPanda-v0 under OU exploration (data to fine-tune a model on a task)",
+    )
     p.add_argument("--overwrite", action="store_true", help="discard existing data in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -656,6 +667,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             compression_level=args.compression_level,
             size_range=args.size_range,
             camera_offset=args.camera_offset,
+            task=args.task,
         )
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -40,6 +40,7 @@ import json
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -62,7 +63,14 @@ import contact_gym  # noqa: E402
 from perception import distributed as pdist  # noqa: E402
 from perception.atomic import atomic_open  # noqa: E402
 from perception.calibrate import DEFAULT_OFFSETS, NetworkOutputs, fit_output_offset  # noqa: E402
-from perception.checkpoint import Normalization, model_inputs, save_checkpoint  # noqa: E402
+from perception.checkpoint import (  # noqa: E402
+    Checkpoint,
+    CheckpointError,
+    Normalization,
+    load_checkpoint,
+    model_inputs,
+    save_checkpoint,
+)
 from perception.metrics import ContactMetrics, MetricsConfig, nms  # noqa: E402
 from perception.model import (  # noqa: E402
     ABLATIONS,
@@ -212,6 +220,13 @@ class TrainConfig:
         only when the data's manifest does not say (its ``config["flow"]`` wins).
     progress : bool
         Show tqdm progress bars.
+    init_checkpoint : str or None
+        Fine-tune: start from this checkpoint's weights, with its architecture and input
+        normalization (``model`` and ``model_overrides`` must then be left at their
+        defaults), e.g. the shipped model on a task env's frames (``perception.generate
+        --task``). The checkpoint's record of what it trained and was calibrated on is kept
+        as ``train_info["init"]``, so evaluations still refuse its episodes. None: train
+        from scratch.
     """
 
     data: str | None = None
@@ -238,6 +253,7 @@ class TrainConfig:
     num_workers: int = 0
     threads: int | None = None
     bf16: bool = False
+    init_checkpoint: str | None = None
     channels_last: bool = True
     max_train_frames: int | None = None
     max_val_frames: int | None = None
@@ -701,6 +717,8 @@ def _load_datasets(
         "data": str(cfg.data),
         # Episode ids name episodes only with the data's base seed (perception.evaluate).
         "data_seed": gen.get("seed"),
+        # ... and with its env: ToolPoke-v0's episode 3 is not ContactPanda-v0's.
+        "data_task": gen.get("task"),
         "train_episodes": [int(i) for i in train_ids],
         "val_episodes": [int(i) for i in val_ids],
         # How the data's flow was computed: the predictor must compute it the same way.
@@ -710,6 +728,29 @@ def _load_datasets(
         "contact_tolerance": pdata.contact_tolerance_of(gen),
     }
     return train_set, val_set, info
+
+
+def _load_init(cfg: TrainConfig) -> Checkpoint | None:
+    """The checkpoint ``cfg.init_checkpoint`` names (None: train from scratch)."""
+    if cfg.init_checkpoint is None:
+        return None
+    if cfg.model_overrides or cfg.model != TrainConfig.model:
+        raise ValueError(
+            "TrainConfig.init_checkpoint takes the architecture from the checkpoint: leave "
+            f"model and model_overrides at their defaults (got model={cfg.model!r}, "
+            f"model_overrides={cfg.model_overrides})"
+        )
+    return load_checkpoint(cfg.init_checkpoint)
+
+
+def _init_record(init: Checkpoint) -> dict[str, Any]:
+    """What a fine-tuned checkpoint keeps of the one it started from (``train_info["init"]``)."""
+    keys = ("data", "data_seed", "data_task", "train_episodes", "val_episodes", "calibration")
+    record = {k: init.train_info[k] for k in keys if k in init.train_info}
+    record["path"] = str(init.path)
+    if init.train_info.get("init"):
+        record["init"] = init.train_info["init"]
+    return record
 
 
 def _cache_fits(train_set: Dataset, val_set: Dataset | None, mcfg: ModelConfig, ctx) -> bool:
@@ -809,9 +850,11 @@ def _train(
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
 
+    init = _load_init(cfg)
+    model_spec = cfg.model if init is None else init.model_config
     data_info: dict[str, Any] = {}
     if train_set is None:
-        train_set, loaded_val, data_info = _load_datasets(cfg, cfg.model, checksums=main_rank)
+        train_set, loaded_val, data_info = _load_datasets(cfg, model_spec, checksums=main_rank)
         if val_set is None:
             val_set = loaded_val
     if len(train_set) == 0:
@@ -824,8 +867,12 @@ def _train(
 
     first = train_set[0]
     image_size = tuple(int(s) for s in first["depth"].shape[-2:])
-    mcfg = resolve_model_config(cfg.model, image_size, cfg.model_overrides)
-    norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
+    mcfg = resolve_model_config(model_spec, image_size, cfg.model_overrides)
+    if init is None:
+        norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
+    else:
+        norm = init.normalization  # the weights expect the inputs scaled as before
+        data_info["init"] = _init_record(init)
     num_workers = cfg.num_workers
     if cfg.cache_crops and mcfg.crop and not _cache_fits(train_set, val_set, mcfg, ctx):
         if main_rank:
@@ -862,7 +909,10 @@ def _train(
             train_set, DepthNoise(cfg.depth_noise), cfg.seed, cfg.depth_noise_prob, fresh=True
         )
 
-    net = Im2ContactNet(mcfg).to(device)
+    net = Im2ContactNet(mcfg)
+    if init is not None:
+        net.load_state_dict(init.state_dict)
+    net = net.to(device)
     if cfg.channels_last:
         net = net.to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -961,7 +1011,9 @@ def _train(
             "train_episodes",
             "val_episodes",
             "data_seed",
+            "data_task",
             "contact_tolerance",
+            "init",
         )
         info = {k: result[k] for k in keep if k in result}
         # Which epoch's weights the checkpoint holds (the best one unless said otherwise).
@@ -1265,6 +1317,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="hold out exactly these episodes for validation and train on the others "
         "(default: the seeded --val-fraction split)",
     )
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="CKPT",
+        help="fine-tune: start from this checkpoint's weights, architecture and input "
+        "normalization (e.g. perception/weights/im2contact_small.pt on a task's frames)",
+    )
     p.add_argument("--dump-weights", default=None, help=argparse.SUPPRESS)  # tests: rank{r}.pt
     add_train_arguments(p)
     args = p.parse_args(argv)
@@ -1278,8 +1337,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         seed=args.seed,
         episodes=args.episodes,
         val_episodes=args.val_episodes,
+        init_checkpoint=args.init,
     )
-    result = train(cfg, device=args.device, dump_weights=args.dump_weights)
+    try:
+        result = train(cfg, device=args.device, dump_weights=args.dump_weights)
+    except (FileNotFoundError, CheckpointError) as e:  # a bad --init
+        print(f"perception.train: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(_json_safe({"checkpoint": result["checkpoint"], "best": result["best"]})))
     return result

@@ -529,6 +529,14 @@ class ToolPokePolicy(_TargetPolicy):
         return self.act(obs, self.contact_fn(obs, info))
 
 
+#: The scripted baseline of each task env id (each has ``for_env(env, contact_fn=...)``).
+SCRIPTED_POLICIES: dict[str, type] = {
+    "BookInsertion-v0": BookInsertionPolicy,
+    "ToolPush-v0": ToolPushPolicy,
+    "ToolPoke-v0": ToolPokePolicy,
+}
+
+
 # ---------------------------------------------------------------------- evaluation
 def run_episode(env, policy, seed: int, max_steps: int | None = None) -> dict:
     """One episode of ``policy(obs, info)``; returns success, steps, return, final info."""

@@ -292,3 +292,32 @@ def test_merge_joins_seeds_run_apart_and_refuses_unlike_runs(ablation, datasets,
         main(["--merge", str(out_a), str(tmp_path), "--out", str(tmp_path / "none")])
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path / "nodata")])  # neither --data nor --merge
+
+
+def test_episodes_of_another_env_or_of_the_init_checkpoint() -> None:
+    from types import SimpleNamespace
+
+    from perception.data import shared_episodes
+    from perception.evaluate import held_out_episodes
+
+    # ToolPoke-v0's episode 1 is not ContactPanda-v0's episode 1 (None), even at one seed.
+    assert shared_episodes([1, 2], 0, [1], 0, "ToolPoke-v0", None) == set()
+    assert shared_episodes([1, 2], 0, [1], 0, "ToolPoke-v0", "ToolPoke-v0") == {1}
+    # A fine-tuned checkpoint: trained on ToolPoke episodes 0-1, started from a model trained
+    # on ContactPanda episodes 5-6 and calibrated on 7.
+    base = {
+        "train_episodes": [5, 6],
+        "data_seed": 0,
+        "calibration": {"episodes": [7], "data_seed": 0},
+    }
+    info = {"train_episodes": [0, 1], "data_seed": 0, "data_task": "ToolPoke-v0", "init": base}
+    tuned = SimpleNamespace(train_info={**info, "val_episodes": [2]}, path="tuned")
+    assert held_out_episodes([tuned], [5, 6, 7], data_seed=1) == [5, 6, 7]  # other seed
+    assert held_out_episodes([tuned], [0, 1], data_seed=0) == [0, 1]  # ContactPanda's 0, 1
+    assert held_out_episodes([tuned], [5], data_seed=0, data_task="ToolPoke-v0") == [5]
+    with pytest.raises(ValueError, match=r"trained on test episodes \[6\]"):
+        held_out_episodes([tuned], [2, 6], data_seed=0)
+    with pytest.raises(ValueError, match=r"calibrated on test episodes \[7\]"):
+        held_out_episodes([tuned], [7], data_seed=0)
+    with pytest.raises(ValueError, match=r"trained on test episodes \[1\]"):
+        held_out_episodes([tuned], [1, 2], data_seed=0, data_task="ToolPoke-v0")

@@ -15,6 +15,16 @@ from contact_gym.envs.contact_panda import ContactPandaEnv, EnvConfig
 DEFAULT_STIFFNESS_ROT = 30.0
 
 
+def default_scene_config() -> scene.SceneConfig:
+    """Scene of the task envs when none is given: no clutter, a 0.3 s settle."""
+    return scene.SceneConfig(n_objects=0, settle_time=0.3)
+
+
+def default_impedance_config() -> control.ImpedanceConfig:
+    """Impedance gains of the task envs when none are given (stiffer rotation)."""
+    return control.ImpedanceConfig(stiffness_rot=DEFAULT_STIFFNESS_ROT)
+
+
 def check_ranges(config: object, names: tuple[str, ...]) -> None:
     """Raise ``ValueError`` naming the field if one of ``config``'s ``(low, high)`` fields has
     ``low > high``."""
@@ -55,9 +65,8 @@ class FrameTaskEnv(ContactPandaEnv):
             raise ValueError("max_frame_displacement must be positive")
         super().__init__(
             env_config=env_config,
-            impedance_config=impedance_config
-            or control.ImpedanceConfig(stiffness_rot=DEFAULT_STIFFNESS_ROT),
-            scene_config=scene_config or scene.SceneConfig(n_objects=0, settle_time=0.3),
+            impedance_config=impedance_config or default_impedance_config(),
+            scene_config=scene_config or default_scene_config(),
             **kwargs,
         )
         lim = min(max_frame_displacement, self.cfg.max_tick_displacement * self.ticks_per_frame)
