@@ -50,11 +50,13 @@ def make_env(
     image_size: tuple[int, int] | None,
     model_map: str = "probability",
     heatmap_crop: tuple[int, int] | None = None,
+    model_weights: str | None = None,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
     ``heatmap_crop``: (rows, cols) of the contact heatmap's window around the EE, px;
-    None: the wrapper's default (90x110).
+    None: the wrapper's default (90x110). ``model_weights``: the checkpoint of
+    ``contact="model"`` (None: the shipped weights).
     """
     kwargs = {"obs_keys": ("proprio", "ee_pixel")}
     if image_size is not None:
@@ -67,7 +69,7 @@ def make_env(
     crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
     if contact == "model":
         # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
-        predictor = Im2Contact.from_pretrained(threads=1, bf16=True)
+        predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=True)
         env = Im2ContactObservation(
             env, source="model", predictor=predictor, model_map=model_map, **crop
         )
@@ -84,7 +86,14 @@ def default_image_size(args) -> tuple[int, int]:
 
 
 def env_from_args(args):
-    return make_env(args.task, args.contact, args.image_size, args.model_map, args.heatmap_crop)
+    return make_env(
+        args.task,
+        args.contact,
+        args.image_size,
+        args.model_map,
+        args.heatmap_crop,
+        args.model_weights,
+    )
 
 
 def vector_keys(space: gym.spaces.Dict) -> list[str]:
@@ -165,8 +174,14 @@ def _shown(env: gym.Env) -> np.ndarray | None:
     return None
 
 
-def _observation_source(contact: str, model_map: str | None) -> str:
-    return f"{contact}_{model_map}" if contact == "model" and model_map else contact
+def _observation_source(
+    contact: str, model_map: str | None, model_weights: str | None = None
+) -> str:
+    """Name of a contact source: ``model_peaks``, ``model_peaks_<checkpoint stem>``, ..."""
+    if contact != "model":
+        return contact
+    name = f"{contact}_{model_map}" if model_map else contact
+    return f"{name}_{Path(model_weights).stem}" if model_weights else name
 
 
 def evaluate_saved(args, out: Path) -> dict:
@@ -207,8 +222,11 @@ def evaluate_saved(args, out: Path) -> dict:
             "them (ground_truth or model), one trained without needs --contact none"
         )
     model_map = args.model_map if args.contact == "model" else None
-    source = _observation_source(args.contact, model_map)
-    trained_source = _observation_source(trained_contact, trained.get("model_map"))
+    weights = args.model_weights if args.contact == "model" else None
+    source = _observation_source(args.contact, model_map, weights)
+    trained_source = _observation_source(
+        trained_contact, trained.get("model_map"), trained.get("model_weights")
+    )
     if source != trained_source:
         path = out / f"eval_{source}.json"
     model = PPO.load(out / "model.zip", device="cpu")
@@ -221,7 +239,13 @@ def evaluate_saved(args, out: Path) -> dict:
     result["successes_mean_action"] = mean_action["successes"]
     keep = ("timesteps", "n_envs", "train_seconds", "image_size", "heatmap_crop")
     result.update({k: trained[k] for k in keep if k in trained})
-    result.update(task=args.task, contact=args.contact, model_map=model_map, seed=args.seed)
+    result.update(
+        task=args.task,
+        contact=args.contact,
+        model_map=model_map,
+        model_weights=weights,
+        seed=args.seed,
+    )
     if source != trained_source:
         result["trained_contact"] = trained_source
     write_json(path, result)
@@ -245,6 +269,13 @@ def main(argv: list[str] | None = None) -> dict:
         default="probability",
         help="--contact model: the network's probability map, or its NMS peaks drawn as "
         "ground truth's heatmap is (same scale as ground truth; see Im2ContactObservation)",
+    )
+    parser.add_argument(
+        "--model-weights",
+        default=None,
+        metavar="CKPT",
+        help="--contact model: this checkpoint instead of the shipped weights (e.g. one "
+        "fine-tuned on the task's frames with perception.train --init)",
     )
     parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--n-envs", type=int, default=2)
@@ -277,6 +308,11 @@ def main(argv: list[str] | None = None) -> dict:
         "source than the training's writes eval_<source>.json)",
     )
     args = parser.parse_args(argv)
+    if args.model_weights is not None:
+        if args.contact != "model":
+            parser.error("--model-weights needs --contact model")
+        if not Path(args.model_weights).is_file():
+            parser.error(f"--model-weights {args.model_weights}: no such file")
     out = args.out or Path("outputs") / f"ppo_{args.task}_{args.contact}_seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
@@ -330,6 +366,7 @@ def main(argv: list[str] | None = None) -> dict:
         task=args.task,
         contact=args.contact,
         model_map=args.model_map if args.contact == "model" else None,
+        model_weights=args.model_weights,
         timesteps=args.timesteps,
         n_envs=args.n_envs,
         seed=args.seed,

@@ -57,6 +57,20 @@ def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_pat
     assert saved["trained_contact"] == "ground_truth" and saved["model_map"] == "peaks"
     assert saved["success_rate"] == swapped["success_rate"] and saved["timesteps"] == 64
     assert json.loads((tmp_path / "eval.json").read_text()) == trained
+    # Another checkpoint (here the shipped one by path) is another source, named after it.
+    weights = (
+        Path(train_ppo.__file__).resolve().parents[1] / "perception/weights/im2contact_small.pt"
+    )
+    train_ppo.main(
+        ["--eval-only", "--contact", "model", "--model-map", "peaks", "--eval-episodes", "1"]
+        + ["--model-weights", str(weights), "--no-video", *out]
+    )
+    named = json.loads((tmp_path / "eval_model_peaks_im2contact_small.json").read_text())
+    assert named["model_weights"] == str(weights) and named["successes"] == saved["successes"]
+    for bad in (["--contact", "ground_truth"], ["--contact", "model"]):
+        missing = str(tmp_path / "none.pt") if bad[1] == "model" else str(weights)
+        with pytest.raises(SystemExit):
+            train_ppo.main(["--eval-only", *bad, "--model-weights", missing, "--no-video", *out])
     with pytest.raises(ValueError, match="trained with 240x320"):
         train_ppo.main(["--eval-only", "--image-size", "120", "160", "--no-video", *out])
     with pytest.raises(ValueError, match="trained with --contact ground_truth"):
