@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.wrappers import Im2ContactObservation
-from perception.predictor import Im2Contact
+from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
 
@@ -274,8 +274,8 @@ def main(argv: list[str] | None = None) -> dict:
         "--model-weights",
         default=None,
         metavar="CKPT",
-        help="--contact model: this checkpoint instead of the shipped weights (e.g. one "
-        "fine-tuned on the task's frames with perception.train --init)",
+        help="--contact model: this checkpoint (a file, or a shipped name such as "
+        "im2contact_small_poke, fine-tuned on ToolPoke-v0) instead of the default weights",
     )
     parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--n-envs", type=int, default=2)
@@ -311,8 +311,11 @@ def main(argv: list[str] | None = None) -> dict:
     if args.model_weights is not None:
         if args.contact != "model":
             parser.error("--model-weights needs --contact model")
-        if not Path(args.model_weights).is_file():
-            parser.error(f"--model-weights {args.model_weights}: no such file")
+        if args.model_weights not in PRETRAINED and not Path(args.model_weights).is_file():
+            parser.error(
+                f"--model-weights {args.model_weights}: no such file, nor a name of the "
+                f"shipped weights {sorted(PRETRAINED)}"
+            )
     out = args.out or Path("outputs") / f"ppo_{args.task}_{args.contact}_seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)

@@ -55,10 +55,12 @@ __all__ = ["Im2Contact", "Contacts", "contacts_from_prob", "default_weights_path
 
 #: Shipped checkpoints by name (files in ``perception/weights``): ``im2contact_small`` trained
 #: on clean simulated depth (the default), ``im2contact_small_tof`` on depth with the
-#: time-of-flight noise of ``contact_gym.noise`` on half the frames (for noisy or real depth).
+#: time-of-flight noise of ``contact_gym.noise`` on half the frames (for noisy or real depth),
+#: ``im2contact_small_poke`` the default fine-tuned on ToolPoke-v0's frames (its stick).
 PRETRAINED = {
     "im2contact_small": "im2contact_small.pt",
     "im2contact_small_tof": "im2contact_small_tof.pt",
+    "im2contact_small_poke": "im2contact_small_poke.pt",
 }
 
 

@@ -64,3 +64,22 @@ def test_model_source_wrapper_steps(shipped):
     assert 0.0 <= metrics["precision"] <= 1.0 and 0.0 <= metrics["recall"] <= 1.0
     assert env.last_probability.shape == (240, 320)
     env.close()
+
+
+def test_shipped_toolpoke_model_finds_the_stick_better_than_the_default(tmp_path):
+    """``im2contact_small_poke`` (the default fine-tuned on ToolPoke-v0) on unseen episodes."""
+    from perception.evaluate import evaluate_checkpoints
+    from perception.generate import main as generate
+    from perception.predictor import default_weights_path
+
+    data = tmp_path / "poke"
+    argv = ["--task", "ToolPoke-v0", "--episodes", "2", "--seed", "5", "--out", str(data)]
+    assert generate([*argv, "--no-progress"]) == 0
+    paths = [default_weights_path(n) for n in ("im2contact_small", "im2contact_small_poke")]
+    report = evaluate_checkpoints(paths, str(data), episodes=[0, 1], bf16=True, progress=False)
+    default, poke = report["results"]["sim"].values()
+    assert poke["tp"] + poke["fn"] > 10  # the stick touched the table
+    assert poke["f1"] >= 0.8 and poke["f1"] > default["f1"] + 0.1, (poke, default)
+    tuned = Im2Contact.from_pretrained("im2contact_small_poke", threads=1)
+    assert tuned.train_info["data_task"] == "ToolPoke-v0"
+    assert tuned.train_info["init"]["path"].endswith("im2contact_small.pt")
