@@ -872,6 +872,12 @@ def _train(
         norm = fit_normalization(train_set, cfg.norm_frames, cfg.seed, use_flow=mcfg.flow)
     else:
         norm = init.normalization  # the weights expect the inputs scaled as before
+        flows = (init.train_info.get("flow_source"), data_info.get("flow_source"))
+        if mcfg.flow and None not in flows and flows[0] != flows[1]:
+            raise ValueError(
+                f"{init.path} was trained on {flows[0]} flow, {cfg.data} holds {flows[1]} "
+                "flow: fine-tune on data generated with the same --flow"
+            )
         data_info["init"] = _init_record(init)
     num_workers = cfg.num_workers
     if cfg.cache_crops and mcfg.crop and not _cache_fits(train_set, val_set, mcfg, ctx):

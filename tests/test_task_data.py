@@ -164,5 +164,18 @@ def test_fine_tuning_starts_from_the_checkpoint(poke_data: Path, tmp_path: Path)
                 out_dir=str(tmp_path / "bad"),
             )
         )
+    # Data whose flow was computed otherwise than the checkpoint's training data's.
+    other = tmp_path / "noflow"
+    argv = ["--task", TASK, "--episodes", "3", "--frames-per-episode", "2", "--width", str(W)]
+    argv += ["--height", str(H), "--flow", "none", "--out", str(other), "--no-progress"]
+    assert generate_main(argv) == 0
+    with pytest.raises(ValueError, match="trained on dis_depth flow"):
+        train(
+            TrainConfig(
+                **{**common, "data": str(other)},
+                init_checkpoint=base["checkpoint"],
+                out_dir=str(tmp_path / "flow"),
+            )
+        )
     with pytest.raises(FileNotFoundError, match="no checkpoint file"):
         train(TrainConfig(**common, init_checkpoint=str(tmp_path / "nope.pt")))
