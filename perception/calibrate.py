@@ -188,7 +188,7 @@ def calibrate_checkpoint(
         datasets' base seeds are known, else by id), or no episodes.
     """
     from perception.data import ContactFrameDataset, Manifest, shared_episodes
-    from perception.evaluate import episode_uses
+    from perception.evaluate import _use, episode_uses
 
     ckpt: Checkpoint = load_checkpoint(path)
     episodes = sorted({int(e) for e in episodes})
@@ -197,12 +197,7 @@ def calibrate_checkpoint(
     info = ckpt.train_info
     gen = Manifest.load(data).config
     data_seed, data_task = gen.get("seed"), gen.get("task")
-    val_use = (
-        "validated",
-        info.get("val_episodes", []),
-        info.get("data_seed"),
-        info.get("data_task"),
-    )
+    val_use = _use("validated", info, "val_episodes")
     # Trained on, by this checkpoint or the one it was fine-tuned from, or validated on;
     # calibrating again on an earlier calibration's episodes is allowed.
     trained = [use for use in episode_uses(info) if use[0] == "trained"]

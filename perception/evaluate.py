@@ -60,6 +60,11 @@ def _label(ckpt: Checkpoint, path: Path) -> str:
     return f"{name} ({path.parent.name}/{path.name})"
 
 
+def _use(what: str, record: dict[str, Any], ids_key: str) -> tuple:
+    ids = list(record.get(ids_key) or ())
+    return (what, ids, record.get("data_seed"), record.get("data_task"))
+
+
 def episode_uses(info: dict[str, Any]) -> list[tuple[str, list[int], int | None, str | None]]:
     """Every ``(what, episode ids, base seed, task)`` a checkpoint's weights have seen.
 
@@ -69,24 +74,10 @@ def episode_uses(info: dict[str, Any]) -> list[tuple[str, list[int], int | None,
     """
     uses = []
     while info:
-        uses.append(
-            (
-                "trained",
-                list(info.get("train_episodes") or ()),
-                info.get("data_seed"),
-                info.get("data_task"),
-            )
-        )
+        uses.append(_use("trained", info, "train_episodes"))
         cal = info.get("calibration")
         while cal:
-            uses.append(
-                (
-                    "calibrated",
-                    list(cal.get("episodes") or ()),
-                    cal.get("data_seed"),
-                    cal.get("data_task"),
-                )
-            )
+            uses.append(_use("calibrated", cal, "episodes"))
             cal = cal.get("previous")
         info = info.get("init") or {}
     return uses
