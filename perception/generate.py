@@ -126,6 +126,8 @@ def prepare_output(
             # seed and the episode id, so the first episodes are the same either way.
             diff = [d for d in diff if not d.startswith("episodes:")]
         if diff:
+            # The options a user typed (task, size, ...) before the env records they imply.
+            diff.sort(key=lambda d: d.startswith("environment."))
             shown = "; ".join(diff[:8]) + (f"; ... ({len(diff)} in all)" if len(diff) > 8 else "")
             raise ConfigMismatchError(
                 f"{manifest_path} was written with a different config ({shown}). Rerun with "

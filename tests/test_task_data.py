@@ -27,7 +27,7 @@ def poke_data(tmp_path_factory) -> Path:
     return out
 
 
-def test_task_generation_records_the_env_and_its_policy(poke_data: Path) -> None:
+def test_task_generation_records_the_env_and_its_policy(poke_data: Path, capsys) -> None:
     manifest = Manifest.load(poke_data)
     env = manifest.config["environment"]
     assert manifest.config["task"] == TASK and env["env_id"] == TASK
@@ -41,6 +41,12 @@ def test_task_generation_records_the_env_and_its_policy(poke_data: Path) -> None
             assert g["depth"].shape[1:] == (H, W)
             # The held stick is in the image: the scripted policy works above the table.
             assert g["ee_uv"][:, 0].min() >= 0 and g["ee_uv"][:, 0].max() < W
+    # ContactPanda-v0 data cannot be added to it, and the error says why first.
+    argv = ["--episodes", "3", "--frames-per-episode", "6", "--width", str(W), "--height", str(H)]
+    argv += ["--episodes-per-shard", "3", "--out", str(poke_data), "--no-progress"]
+    assert generate_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "different config (task: 'ToolPoke-v0' != None; environment." in err
 
 
 def test_task_generation_is_seeded_and_differs_from_contact_panda(
