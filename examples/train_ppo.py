@@ -42,6 +42,14 @@ from policies.extractors import ContactFeaturesExtractor
 
 #: Seeds at and above this are never used for training.
 EVAL_SEED_BASE = 1_000_000
+#: Values of the options left out when training. ``--eval-only`` takes those left out from
+#: the training's eval.json instead, so a saved agent is evaluated as it was trained.
+TRAINING_DEFAULTS = {
+    "task": "BookInsertion-v0",
+    "contact": "ground_truth",
+    "model_map": "probability",
+    "seed": 0,
+}
 
 
 def make_env(
@@ -184,20 +192,22 @@ def _observation_source(
     return f"{name}_{Path(model_weights).stem}" if model_weights else name
 
 
-def evaluate_saved(args, out: Path) -> dict:
-    """Evaluate ``out/model.zip`` with its ``vecnormalize.pkl``.
+def fill_from_training(args, trained: dict, out: Path) -> None:
+    """Complete ``--eval-only`` options from the training's record (its eval.json).
 
-    Evaluated with the contact source it was trained with, the result updates
-    ``out/eval.json``; with another (e.g. a ground-truth agent fed the model's contacts), it
-    goes to ``out/eval_<source>.json`` and the training's own result is kept. The camera
-    size is the training's (recorded in ``eval.json``): the EE pixel and the heatmap crop
-    are in image pixels, so another size would feed the agent other observations.
+    Options left out (None) take the training's values: the task, the seed (which picks the
+    held-out evaluation seeds), the contact source and, for the same ``model`` source, its
+    map and weights. Typed options that would feed the agent other observations than it
+    was trained on (another task or camera size, another heatmap window, contacts for an
+    agent trained without them) raise ``ValueError``; another contact source is allowed
+    (the result is stored apart). Without an eval.json the training defaults apply.
     """
-    for name in ("model.zip", "vecnormalize.pkl"):
-        if not (out / name).is_file():
-            raise FileNotFoundError(f"--eval-only needs {out / name} from a training run")
-    path = out / "eval.json"
-    trained = json.loads(path.read_text()) if path.is_file() else {}
+    task = trained.get("task")
+    if args.task is not None and task is not None and args.task != task:
+        raise ValueError(
+            f"--task {args.task}: the agent in {out} was trained on {task} (eval.json), whose "
+            "observations it expects; evaluate it there"
+        )
     # The EE pixel and the heatmap window are in image pixels: other sizes than the
     # training's would feed the agent other observations.
     for key, flag in (("image_size", "--image-size"), ("heatmap_crop", "--heatmap-crop")):
@@ -213,7 +223,9 @@ def evaluate_saved(args, out: Path) -> dict:
                 f"{recorded[0]}x{recorded[1]} (eval.json), and its EE pixel and contact "
                 "heatmap are in image pixels; evaluate with that"
             )
-    args.image_size = default_image_size(args)
+    for key in ("task", "seed", "contact"):
+        if getattr(args, key) is None:
+            setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))
     trained_contact = trained.get("contact", args.contact)
     if (trained_contact == "none") != (args.contact == "none"):
         raise ValueError(
@@ -221,9 +233,40 @@ def evaluate_saved(args, out: Path) -> dict:
             f"{trained_contact}; an agent trained with contact observations needs a source of "
             "them (ground_truth or model), one trained without needs --contact none"
         )
+    if args.model_weights is not None and args.contact != "model":
+        raise ValueError(
+            f"--model-weights needs --contact model; the agent in {out} was trained with "
+            f"--contact {trained_contact}: pass --contact model to feed it the model's contacts"
+        )
+    same_model = args.contact == "model" and trained_contact == "model"
+    if args.model_map is None:
+        args.model_map = trained.get("model_map") if same_model else None
+        args.model_map = args.model_map or TRAINING_DEFAULTS["model_map"]
+    if args.model_weights is None and same_model:
+        args.model_weights = trained.get("model_weights")
+    args.image_size = default_image_size(args)
+
+
+def evaluate_saved(args, out: Path) -> dict:
+    """Evaluate ``out/model.zip`` with its ``vecnormalize.pkl``.
+
+    Evaluated with the contact source it was trained with, the result updates
+    ``out/eval.json``; with another (e.g. a ground-truth agent fed the model's contacts), it
+    goes to ``out/eval_<source>.json`` and the training's own result is kept. The camera
+    size is the training's (recorded in ``eval.json``): the EE pixel and the heatmap crop
+    are in image pixels, so another size would feed the agent other observations. Options
+    left out are the training's (:func:`fill_from_training`).
+    """
+    for name in ("model.zip", "vecnormalize.pkl"):
+        if not (out / name).is_file():
+            raise FileNotFoundError(f"--eval-only needs {out / name} from a training run")
+    path = out / "eval.json"
+    trained = json.loads(path.read_text()) if path.is_file() else {}
+    fill_from_training(args, trained, out)
     model_map = args.model_map if args.contact == "model" else None
     weights = args.model_weights if args.contact == "model" else None
     source = _observation_source(args.contact, model_map, weights)
+    trained_contact = trained.get("contact", args.contact)
     trained_source = _observation_source(
         trained_contact, trained.get("model_map"), trained.get("model_weights")
     )
@@ -259,16 +302,22 @@ def evaluate_saved(args, out: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="BookInsertion-v0")
+    # Options default to None so that --eval-only can tell the left-out ones, which it
+    # takes from the training's eval.json, from the typed ones (TRAINING_DEFAULTS).
+    parser.add_argument("--task", default=None, help="default BookInsertion-v0")
     parser.add_argument(
-        "--contact", choices=("none", "ground_truth", "model"), default="ground_truth"
+        "--contact",
+        choices=("none", "ground_truth", "model"),
+        default=None,
+        help="contact observations (default ground_truth)",
     )
     parser.add_argument(
         "--model-map",
         choices=("probability", "peaks"),
-        default="probability",
-        help="--contact model: the network's probability map, or its NMS peaks drawn as "
-        "ground truth's heatmap is (same scale as ground truth; see Im2ContactObservation)",
+        default=None,
+        help="--contact model: the network's probability map (default), or its NMS peaks "
+        "drawn as ground truth's heatmap is (same scale as ground truth; see "
+        "Im2ContactObservation)",
     )
     parser.add_argument(
         "--model-weights",
@@ -279,7 +328,9 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--n-envs", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=None, help="training seed (default 0); picks the held-out seeds"
+    )
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument(
@@ -304,24 +355,34 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--eval-only",
         action="store_true",
-        help="skip training: evaluate the model saved in --out, with --contact as given (another "
-        "source than the training's writes eval_<source>.json)",
+        help="skip training: evaluate the agent saved in --out; options left out are the "
+        "training's (eval.json), another --contact source than the training's writes "
+        "eval_<source>.json",
     )
     args = parser.parse_args(argv)
     if args.model_weights is not None:
-        if args.contact != "model":
+        # --eval-only may take --contact model from the training (checked there).
+        if args.contact not in ("model", None) or (args.contact is None and not args.eval_only):
             parser.error("--model-weights needs --contact model")
         if args.model_weights not in PRETRAINED and not Path(args.model_weights).is_file():
             parser.error(
                 f"--model-weights {args.model_weights}: no such file, nor a name of the "
                 f"shipped weights {sorted(PRETRAINED)}"
             )
-    out = args.out or Path("outputs") / f"ppo_{args.task}_{args.contact}_seed{args.seed}"
+    named = {
+        k: v if getattr(args, k) is None else getattr(args, k) for k, v in TRAINING_DEFAULTS.items()
+    }
+    out = (
+        args.out or Path("outputs") / f"ppo_{named['task']}_{named['contact']}_seed{named['seed']}"
+    )
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
 
     if args.eval_only:
         return evaluate_saved(args, out)
+    for key, value in TRAINING_DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     args.image_size = default_image_size(args)
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv

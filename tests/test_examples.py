@@ -75,6 +75,27 @@ def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_pat
         train_ppo.main(["--eval-only", "--image-size", "120", "160", "--no-video", *out])
     with pytest.raises(ValueError, match="trained with --contact ground_truth"):
         train_ppo.main(["--eval-only", "--contact", "none", "--no-video", *out])
+    with pytest.raises(ValueError, match="trained on BookInsertion-v0"):
+        train_ppo.main(["--eval-only", "--task", "ToolPoke-v0", "--no-video", *out])
+    with pytest.raises(ValueError, match="--model-weights needs --contact model"):
+        train_ppo.main(["--eval-only", "--model-weights", str(weights), "--no-video", *out])
+
+
+def test_eval_only_evaluates_as_trained_by_default(tmp_path):
+    """Left-out options are the training's: task, seed, contact source, map and weights."""
+    out = ["--out", str(tmp_path)]
+    trained = train_ppo.main(
+        ["--task", "ToolPoke-v0", "--contact", "model", "--model-map", "peaks"]
+        + ["--model-weights", "im2contact_small_poke", "--seed", "3", "--timesteps", "64"]
+        + ["--n-envs", "1", "--eval-episodes", "1", "--no-video", *out]
+    )
+    assert trained["seeds"] == [train_ppo.EVAL_SEED_BASE + 3000]
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    for key in ("task", "contact", "model_map", "model_weights", "seed", "seeds", "image_size"):
+        assert again[key] == trained[key], key
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    assert "trained_contact" not in again  # the same source: eval.json itself was updated
+    assert not list(tmp_path.glob("eval_*.json"))
 
 
 def test_rollout_with_model_predictions(tmp_path):
