@@ -74,7 +74,8 @@ class CropCache(Dataset):
         self.flow = torch.empty((n, 2, h, w), dtype=torch.float16) if config.flow else None
         self.obj_ref_index = torch.empty(n, dtype=torch.int64) if config.obj_ref else None
         obj_refs: list[torch.Tensor] = []
-        obj_ref_of_episode: dict[int, int] = {}
+        # Keyed by (source, episode): mixed datasets (perception.train.SourceTagged) share ids.
+        obj_ref_of_episode: dict[tuple[int, int], int] = {}
         self.meta: dict[str, torch.Tensor] = {}
 
         loader = DataLoader(
@@ -97,7 +98,8 @@ class CropCache(Dataset):
                 self.flow[sl] = gather_crops(batch["flow"], win, config.crop_size).half()
             if self.obj_ref_index is not None:
                 for j in range(b):
-                    ep = int(batch["episode"][j])
+                    src = int(batch["source"][j]) if "source" in batch else 0
+                    ep = (src, int(batch["episode"][j]))
                     if ep not in obj_ref_of_episode:
                         ref = crop_obj_ref(
                             batch["obj_ref"][j : j + 1], batch["obj_ref_ee_uv"][j : j + 1], config

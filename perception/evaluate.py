@@ -69,12 +69,13 @@ def episode_uses(info: dict[str, Any]) -> list[tuple[str, list[int], int | None,
     """Every ``(what, episode ids, base seed, task)`` a checkpoint's weights have seen.
 
     ``what`` is ``"trained"`` or ``"calibrated"``; the records are the checkpoint's own
-    training data, each calibration of its chain (``calibration["previous"]``) and, for a
+    training data (with its mixed datasets, ``train_info["mix"]``), each calibration of its chain (``calibration["previous"]``) and, for a
     fine-tuned checkpoint, the same of the checkpoint it started from (``init``).
     """
     uses = []
     while info:
         uses.append(_use("trained", info, "train_episodes"))
+        uses.extend(_use("trained", mixed, "train_episodes") for mixed in info.get("mix") or ())
         cal = info.get("calibration")
         while cal:
             uses.append(_use("calibrated", cal, "episodes"))

@@ -56,7 +56,14 @@ if __name__ == "__main__":
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
-from torch.utils.data import DataLoader, Dataset, RandomSampler, Sampler, Subset  # noqa: E402
+from torch.utils.data import (  # noqa: E402
+    ConcatDataset,
+    DataLoader,
+    Dataset,
+    RandomSampler,
+    Sampler,
+    Subset,
+)
 from tqdm.auto import tqdm  # noqa: E402
 
 import contact_gym  # noqa: E402
@@ -227,6 +234,13 @@ class TrainConfig:
         --task``). The checkpoint's record of what it trained and was calibrated on is kept
         as ``train_info["init"]``, so evaluations still refuse its episodes. None: train
         from scratch.
+    mix : list of (str, list of int or None)
+        More training data: ``(dataset root, episode ids or None for all)`` pairs whose
+        frames join the training set of ``data`` (validation stays on ``data``), e.g. the
+        ContactPanda-v0 frames a model was trained on while it is fine-tuned on a task's,
+        so that it keeps what it learnt there. They must be recorded with the same flow
+        kind and image size as ``data`` and labelled with the same contact tolerance;
+        recorded as ``train_info["mix"]``, so evaluations refuse these episodes too.
     """
 
     data: str | None = None
@@ -254,6 +268,7 @@ class TrainConfig:
     threads: int | None = None
     bf16: bool = False
     init_checkpoint: str | None = None
+    mix: list[tuple[str, list[int] | None]] = field(default_factory=list)
     channels_last: bool = True
     max_train_frames: int | None = None
     max_val_frames: int | None = None
@@ -727,7 +742,79 @@ def _load_datasets(
         # What a contact label means (m): an evaluation warns on test data labelled otherwise.
         "contact_tolerance": pdata.contact_tolerance_of(gen),
     }
+    if cfg.mix:
+        parts, info["mix"] = [SourceTagged(train_set, 0)], []
+        for k, (root, episodes) in enumerate(cfg.mix, start=1):
+            part, record = _mixed_dataset(cfg, root, episodes, manifest, info, kw, checksums)
+            parts.append(SourceTagged(part, k))
+            info["mix"].append(record)
+        train_set = ConcatDataset(parts)
     return train_set, val_set, info
+
+
+class SourceTagged(Dataset):
+    """Items of ``dataset`` with ``item["source"] = source``: episode ids of mixed datasets
+    overlap, and :class:`perception.cache.CropCache` keys its object references by both."""
+
+    def __init__(self, dataset: Dataset, source: int) -> None:
+        self.dataset, self.source = dataset, int(source)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        item = self.dataset[index]
+        item["source"] = torch.tensor(self.source)
+        return item
+
+
+def _mixed_dataset(
+    cfg: TrainConfig,
+    root: str,
+    episodes: Sequence[int] | None,
+    main_manifest: Any,
+    main_info: Mapping[str, Any],
+    kw: Mapping[str, Any],
+    checksums: bool,
+) -> tuple[Dataset, dict[str, Any]]:
+    """One ``TrainConfig.mix`` entry as a dataset, checked against ``cfg.data``."""
+    from perception import data as pdata
+
+    if Path(root).resolve() == Path(str(cfg.data)).resolve():
+        raise ValueError(
+            f"TrainConfig.mix: {root} is TrainConfig.data itself; choose its episodes with "
+            "TrainConfig.episodes"
+        )
+    manifest = pdata.verify_dataset(root, checksums=checksums)
+    gen = dict(getattr(manifest, "config", {}) or {})
+    main_gen = dict(getattr(main_manifest, "config", {}) or {})
+    available = {int(e) for e in manifest.episode_ids}
+    ids = sorted(available) if episodes is None else sorted({int(e) for e in episodes})
+    missing = sorted(set(ids) - available)
+    if missing:
+        raise ValueError(f"TrainConfig.mix: episodes {missing[:10]} are not in {root}")
+    checks = (
+        ("flow", gen.get("flow", cfg.flow_source), main_info["flow_source"]),
+        (
+            "image size",
+            (gen.get("height"), gen.get("width")),
+            (main_gen.get("height"), main_gen.get("width")),
+        ),
+        ("contact tolerance (m)", pdata.contact_tolerance_of(gen), main_info["contact_tolerance"]),
+    )
+    for what, theirs, ours in checks:
+        if theirs != ours:
+            raise ValueError(
+                f"TrainConfig.mix: {root} has {what} {theirs}, {cfg.data} has {ours}; a model "
+                "trained on both would learn two meanings of its inputs or labels"
+            )
+    record = {
+        "data": str(root),
+        "data_seed": gen.get("seed"),
+        "data_task": gen.get("task"),
+        "train_episodes": ids,
+    }
+    return pdata.ContactFrameDataset(root, episodes=ids, **kw), record
 
 
 def _load_init(cfg: TrainConfig) -> Checkpoint | None:
@@ -745,7 +832,15 @@ def _load_init(cfg: TrainConfig) -> Checkpoint | None:
 
 def _init_record(init: Checkpoint) -> dict[str, Any]:
     """What a fine-tuned checkpoint keeps of the one it started from (``train_info["init"]``)."""
-    keys = ("data", "data_seed", "data_task", "train_episodes", "val_episodes", "calibration")
+    keys = (
+        "data",
+        "data_seed",
+        "data_task",
+        "train_episodes",
+        "val_episodes",
+        "mix",
+        "calibration",
+    )
     record = {k: init.train_info[k] for k in keys if k in init.train_info}
     record["path"] = str(init.path)
     if init.train_info.get("init"):
@@ -1018,6 +1113,7 @@ def _train(
             "val_episodes",
             "data_seed",
             "data_task",
+            "mix",
             "contact_tolerance",
             "init",
         )
@@ -1330,9 +1426,23 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="fine-tune: start from this checkpoint's weights, architecture and input "
         "normalization (e.g. perception/weights/im2contact_small.pt on a task's frames)",
     )
+    p.add_argument(
+        "--mix",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("DATA", "EPISODES"),
+        help="also train on these episodes ('all', or e.g. '0-99') of another dataset, e.g. "
+        "ContactPanda-v0 frames while fine-tuning on a task's (repeatable; validation stays "
+        "on --data)",
+    )
     p.add_argument("--dump-weights", default=None, help=argparse.SUPPRESS)  # tests: rank{r}.pt
     add_train_arguments(p)
     args = p.parse_args(argv)
+    try:
+        mix = [(root, None if spec == "all" else parse_episodes(spec)) for root, spec in args.mix]
+    except argparse.ArgumentTypeError as e:
+        p.error(f"--mix: {e}")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = config_from_args(
         args,
@@ -1344,6 +1454,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         episodes=args.episodes,
         val_episodes=args.val_episodes,
         init_checkpoint=args.init,
+        mix=mix,
     )
     try:
         result = train(cfg, device=args.device, dump_weights=args.dump_weights)

@@ -185,3 +185,67 @@ def test_fine_tuning_starts_from_the_checkpoint(poke_data: Path, tmp_path: Path)
         )
     with pytest.raises(FileNotFoundError, match="no checkpoint file"):
         train(TrainConfig(**common, init_checkpoint=str(tmp_path / "nope.pt")))
+
+
+def test_training_mixes_datasets_and_records_them(poke_data: Path, tmp_path: Path) -> None:
+    from torch.utils.data import ConcatDataset
+
+    from perception.cache import CropCache
+    from perception.checkpoint import load_checkpoint
+    from perception.data import ContactFrameDataset
+    from perception.evaluate import held_out_episodes
+    from perception.model import ModelConfig
+    from perception.train import SourceTagged, TrainConfig, train
+    from perception.train import main as train_main
+
+    panda = tmp_path / "panda"
+    argv = ["--episodes", "2", "--frames-per-episode", "6", "--width", str(W), "--height", str(H)]
+    assert generate_main([*argv, "--out", str(panda), "--no-progress"]) == 0
+    common = dict(
+        data=str(poke_data),
+        model_overrides=SMALL,
+        epochs=1,
+        batch_size=6,
+        val_episodes=[2],
+        progress=False,
+        norm_frames=8,
+        threads=1,
+    )
+    result = train(TrainConfig(**common, mix=[(str(panda), None)], out_dir=str(tmp_path / "mix")))
+    own = len(ContactFrameDataset(poke_data, episodes=[0, 1]))
+    assert result["train_frames"] == own + len(ContactFrameDataset(panda))
+    info = load_checkpoint(result["checkpoint"]).train_info
+    assert info["mix"] == [
+        {"data": str(panda), "data_seed": 0, "data_task": None, "train_episodes": [0, 1]}
+    ]
+    # Its ContactPanda-v0 episodes are training episodes: no test set may hold them.
+    ckpt = load_checkpoint(result["checkpoint"])
+    with pytest.raises(ValueError, match="trained on test episodes"):
+        held_out_episodes([ckpt], [1], data_seed=0, data_task=None)
+    assert held_out_episodes([ckpt], [5], data_seed=0, data_task=None) == [5]
+
+    # Both datasets number their episodes from 0: the cached object references of episode 0
+    # of each are kept apart.
+    config = ModelConfig.from_name("im2contact", image_size=(H, W), **SMALL)
+    parts = [
+        ContactFrameDataset(root, episodes=[0], load_flow=True, load_obj_ref=True)
+        for root in (poke_data, panda)
+    ]
+    cache = CropCache(
+        ConcatDataset([SourceTagged(p, k) for k, p in enumerate(parts)]), config, progress=False
+    )
+    assert cache.obj_refs.shape[0] == 2
+    assert not torch.equal(cache[0]["obj_ref"], cache[len(parts[0])]["obj_ref"])
+
+    bad = [
+        ([(str(poke_data), None)], "is TrainConfig.data itself"),
+        ([(str(panda), [0, 7])], r"episodes \[7\] are not in"),
+    ]
+    noflow = tmp_path / "noflow"
+    assert generate_main([*argv, "--flow", "none", "--out", str(noflow), "--no-progress"]) == 0
+    bad.append(([(str(noflow), None)], "has flow none"))
+    for mix, message in bad:
+        with pytest.raises(ValueError, match=message):
+            train(TrainConfig(**common, mix=mix, out_dir=str(tmp_path / "bad")))
+    with pytest.raises(SystemExit):
+        train_main(["--data", str(poke_data), "--mix", str(panda), "0-x"])
