@@ -211,9 +211,14 @@ def test_training_mixes_datasets_and_records_them(poke_data: Path, tmp_path: Pat
         norm_frames=8,
         threads=1,
     )
-    result = train(TrainConfig(**common, mix=[(str(panda), None)], out_dir=str(tmp_path / "mix")))
     own = len(ContactFrameDataset(poke_data, episodes=[0, 1]))
-    assert result["train_frames"] == own + len(ContactFrameDataset(panda))
+    for cache in (False, True):  # frames read from the shards each time, or cached crops
+        result = train(
+            TrainConfig(
+                **common, mix=[(str(panda), None)], cache_crops=cache, out_dir=str(tmp_path / "mix")
+            )
+        )
+        assert result["train_frames"] == own + len(ContactFrameDataset(panda))
     info = load_checkpoint(result["checkpoint"]).train_info
     assert info["mix"] == [
         {"data": str(panda), "data_seed": 0, "data_task": None, "train_episodes": [0, 1]}
