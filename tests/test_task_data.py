@@ -16,6 +16,10 @@ from perception.generate import main as generate_main
 W, H = 80, 60
 TASK = "ToolPoke-v0"
 SMALL = dict(base_channels=4, depth=2, crop_size=(30, 40), obj_ref_size=(30, 40))
+#: One tiny epoch on the poke data's episodes 0-1, validated on episode 2 (TrainConfig fields).
+TINY_TRAINING = dict(
+    epochs=1, batch_size=6, val_episodes=[2], progress=False, norm_frames=8, threads=1
+)
 
 
 @pytest.fixture(scope="module")
@@ -128,15 +132,7 @@ def test_fine_tuning_starts_from_the_checkpoint(poke_data: Path, tmp_path: Path)
     from perception.checkpoint import load_checkpoint
     from perception.train import TrainConfig, train
 
-    common = dict(
-        data=str(poke_data),
-        epochs=1,
-        batch_size=6,
-        val_episodes=[2],
-        progress=False,
-        norm_frames=8,
-        threads=1,
-    )
+    common = dict(data=str(poke_data), **TINY_TRAINING)
     base = train(TrainConfig(**common, model_overrides=SMALL, out_dir=str(tmp_path / "base")))
     base_ckpt = load_checkpoint(base["checkpoint"])
     # A vanishing lr: the weights stay those of the checkpoint, so they were loaded.
@@ -201,16 +197,7 @@ def test_training_mixes_datasets_and_records_them(poke_data: Path, tmp_path: Pat
     panda = tmp_path / "panda"
     argv = ["--episodes", "2", "--frames-per-episode", "6", "--width", str(W), "--height", str(H)]
     assert generate_main([*argv, "--out", str(panda), "--no-progress"]) == 0
-    common = dict(
-        data=str(poke_data),
-        model_overrides=SMALL,
-        epochs=1,
-        batch_size=6,
-        val_episodes=[2],
-        progress=False,
-        norm_frames=8,
-        threads=1,
-    )
+    common = dict(data=str(poke_data), model_overrides=SMALL, **TINY_TRAINING)
     own = len(ContactFrameDataset(poke_data, episodes=[0, 1]))
     for cache in (False, True):  # frames read from the shards each time, or cached crops
         result = train(
