@@ -16,6 +16,7 @@ success rates; ``--contact none`` runs a policy blind.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -99,7 +100,11 @@ class BookPolicyConfig:
         Contacts within this height of the row top count as on top of the row, m.
     stall_lag:
         Without a contact signal, the book counts as resting on the row when the EE stays
-        this far above its descending target, m (the proprioceptive fallback).
+        this far above its descending target and went down less than ``stall_motion`` in the
+        last frame, m (the proprioceptive fallback; the EE lags its target by about as much
+        while it descends freely).
+    stall_motion:
+        See ``stall_lag``, m.
     side_hint:
         Use where the contacts are: when the book rests on the row with the middle of its
         contacts' y range more than ``side_fraction`` of its half thickness to one side of
@@ -115,6 +120,23 @@ class BookPolicyConfig:
         Frames of contacts pooled for the side hint. A book resting on a neighbour's edge
         rocks: MuJoCo reports the contacts at one end of the supported span or at the other
         from frame to frame, so one frame alone can point either way.
+    read_edge:
+        Read the gap from where the book first touches the row, before any search: set
+        straight down on a neighbour's edge, the book is supported from one end of its
+        bottom to that edge, so the contacts give the edge (to ~1 mm) and the side of the
+        gap; the book is then lifted over the gap's centre (the edge minus or plus half the
+        estimated gap width) and set down again. A lone line of contacts inside the bottom
+        is the edge the book pivots on, the gap on the side nearer the estimate. Contacts
+        under both ends (the book on a neighbour's top) give nothing: the sweep search.
+    end_fraction:
+        Contacts within this fraction of the half thickness from an end of the bottom are
+        at that end (``read_edge``).
+    aim_lift, aim_speed, aim_tol:
+        Height above the felt row top while moving over the read gap (m), the speed of
+        that move (m/frame) and how close the EE must be to the aim before it sets the book
+        down (m).
+    max_reads:
+        Touches read before the policy falls back on the sweep search.
     """
 
     hover: float = 0.02
@@ -128,9 +150,16 @@ class BookPolicyConfig:
     drop_margin: float = 0.008
     contact_band: float = 0.015
     stall_lag: float = 0.012
+    stall_motion: float = 0.002
     side_hint: bool = False
     side_fraction: float = 0.1
     side_memory: int = 3
+    read_edge: bool = True
+    end_fraction: float = 0.25
+    aim_lift: float = 0.004
+    aim_speed: float = 0.01
+    aim_tol: float = 0.001
+    max_reads: int = 3
 
 
 class BookInsertionPolicy(_TargetPolicy):
@@ -140,9 +169,14 @@ class BookInsertionPolicy(_TargetPolicy):
        the row;
     2. *descend* slowly until the book touches the row's top (contact points at the row's
        top height; or, without contacts, the EE stalling above its target);
-    3. *search*: keep a light press on the row and slide along y in a sweep of growing
-       half-width about the estimate; the book drops when it passes over the gap;
-    4. *insert*: once the bottom is below the row top, comply laterally (the target follows
+    3. *aim* (``read_edge``, with contacts): where the book is supported says where the
+       gap's edge is and on which side the gap lies (:meth:`gap_from_touch`); lift the
+       book just off the row, move it over the gap and set it down, reading again if it
+       lands on the row;
+    4. *search* (when no touch showed an edge, or without contacts): keep a light press on
+       the row and slide along y in a sweep of growing half-width about the estimate; the
+       book drops when it passes over the gap;
+    5. *insert*: once the bottom is below the row top, comply laterally (the target follows
        the EE, so the gap's sides centre the book) and push down to the insertion depth.
 
     Parameters
@@ -192,6 +226,10 @@ class BookInsertionPolicy(_TargetPolicy):
         self.sweep_dir = 1.0
         self.sweep_half = self.cfg.search_step
         self._recent: list[np.ndarray] = []  # contact y minus bottom y, per recent frame
+        self.prev_z: float | None = None  # EE height of the last frame
+        self.aim = 0.0  # y of the gap centre read from a touch (read_edge)
+        self.aim_reached = False
+        self.reads = 0
 
     def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
         """Action for this frame from the observation and the (N, 3) contact points."""
@@ -204,6 +242,8 @@ class BookInsertionPolicy(_TargetPolicy):
         contacts = np.asarray(contacts, float).reshape(-1, 3)
         touching = bool(np.any(np.abs(contacts[:, 2] - top) < cfg.contact_band))
 
+        went_down = np.inf if self.prev_z is None else self.prev_z - ee[2]
+        self.prev_z = float(ee[2])
         if self.phase != "insert" and bottom_z < top - cfg.drop_margin:
             self.phase = "insert"
         if self.phase == "align":
@@ -213,7 +253,7 @@ class BookInsertionPolicy(_TargetPolicy):
                 self.phase = "descend"
             return self._move_to(goal, speed)
         if self.phase == "descend":
-            stalled = ee[2] - self.target[2] > cfg.stall_lag
+            stalled = ee[2] - self.target[2] > cfg.stall_lag and went_down < cfg.stall_motion
             if not (touching or stalled):
                 goal = np.array([gap_x, gap_y, top - self.insert_depth + self.hang])
                 return self._move_to(goal, np.array([0.002, 0.002, cfg.descend_speed]))
@@ -221,6 +261,25 @@ class BookInsertionPolicy(_TargetPolicy):
             self.surface_z = ee[2]
             self.sweep_center = gap_y
             self.sweep_half = cfg.search_step
+            if touching:
+                self._read_gap(obs, ee, contacts)
+        if self.phase == "aim":
+            if not self.aim_reached and abs(ee[1] - self.aim) > cfg.aim_tol:
+                # Lifted off the row: sliding would drag the book behind its target.
+                goal = np.array([gap_x, self.aim, self.surface_z + cfg.aim_lift])
+                speed = np.array([0.002, cfg.aim_speed, cfg.descend_speed])
+                return self._move_to(goal, speed)
+            self.aim_reached = True
+            landed = touching and bottom_z > top - cfg.aim_lift
+            if landed and ee[2] - self.target[2] > cfg.aim_lift:
+                # Set down on the row again (not in the gap): read this touch too.
+                self.phase = "search"
+                self.surface_z = ee[2]
+                self.sweep_center = float(self.target[1])
+                self._read_gap(obs, ee, contacts)
+            if self.phase == "aim":
+                goal = np.array([gap_x, self.aim, top - self.insert_depth + self.hang])
+                return self._move_to(goal, np.array([0.002, 0.002, cfg.descend_speed]))
         if self.phase == "search":
             hint = 0.0
             if cfg.side_hint:
@@ -246,6 +305,44 @@ class BookInsertionPolicy(_TargetPolicy):
         comply = ee[:2] + 0.5 * (self.target[:2] - ee[:2])
         goal = np.array([*comply, top - self.insert_depth - 0.01 + self.hang])
         return self._move_to(goal, np.array([0.005, 0.005, cfg.insert_speed]))
+
+    def _read_gap(self, obs: dict, ee: np.ndarray, contacts: np.ndarray) -> None:
+        """``read_edge``: aim at the gap this touch shows (phase ``aim``), if it shows one."""
+        if not self.cfg.read_edge or self.reads >= self.cfg.max_reads:
+            return
+        self.reads += 1
+        _gap_x, gap_y, gap_w, top = (float(v) for v in obs["task"])
+        quat = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_quat"]], float)
+        bottom_y = float(self._bottom_centre(ee, quat)[1])
+        aim = self.gap_from_touch(contacts, bottom_y, top, gap_y, gap_w)
+        if aim is not None:
+            self.phase, self.aim, self.aim_reached = "aim", aim, False
+
+    def gap_from_touch(
+        self, contacts: np.ndarray, bottom_y: float, top: float, gap_y: float, gap_w: float
+    ) -> float | None:
+        """World y of the gap's centre from the contacts of a book set down on the row.
+
+        ``bottom_y``: y of the centre of the book's bottom; ``gap_y``, ``gap_w``: the noisy
+        estimates of ``obs["task"]``. None when the contacts show no edge (none on the row's
+        top, or under both ends of the bottom)."""
+        on_top = contacts[np.abs(contacts[:, 2] - top) < self.cfg.contact_band]
+        if len(on_top) == 0:
+            return None
+        rel = on_top[:, 1] - bottom_y
+        lo, hi = float(rel.min()), float(rel.max())
+        half = self.book_size[1] / 2.0
+        tol = self.cfg.end_fraction * half
+        at_plus, at_minus = hi > half - tol, lo < -half + tol
+        if at_plus and at_minus:
+            return None  # on a neighbour's top
+        if at_plus:  # supported from the +y end to the edge at lo: the gap is below lo
+            return bottom_y + lo - gap_w / 2.0
+        if at_minus:
+            return bottom_y + hi + gap_w / 2.0
+        # The book pivots on the edge: the gap lies on one side of it, nearer the estimate.
+        edge = bottom_y + 0.5 * (lo + hi)
+        return min((edge - gap_w / 2.0, edge + gap_w / 2.0), key=lambda c: abs(c - gap_y))
 
     def _bottom_centre(self, ee: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """World centre of the book's bottom face from the EE pose (the book hangs along EE z).
@@ -562,9 +659,13 @@ def evaluate(env, policy, seeds) -> list[dict]:
     return [run_episode(env, policy, int(s)) for s in seeds]
 
 
+#: ``--task`` of the command line -> module of contact_gym.envs.
+TASK_MODULES = {"book": "book_insertion", "push": "tool_push", "poke": "tool_poke"}
+
+
 def _main() -> None:
     parser = argparse.ArgumentParser(description="Success rates of the scripted baselines.")
-    parser.add_argument("--task", choices=("book", "push", "poke"), default="book")
+    parser.add_argument("--task", choices=tuple(TASK_MODULES), default="book")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument(
@@ -579,24 +680,33 @@ def _main() -> None:
         default=False,
         help="book: slide toward the side without contacts (BookPolicyConfig.side_hint)",
     )
+    parser.add_argument(
+        "--read-edge",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="book: move straight over the gap that the first touch shows "
+        "(BookPolicyConfig.read_edge)",
+    )
+    parser.add_argument(
+        "--episode-seconds", type=float, default=None, help="episode length (default: the task's)"
+    )
     args = parser.parse_args()
     contact_fn = ground_truth_contacts if args.contact == "ground_truth" else no_contacts
+    import importlib
+
+    module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[args.task]}")
+    timing = module.default_env_config()
+    if args.episode_seconds is not None:
+        timing = dataclasses.replace(timing, episode_seconds=args.episode_seconds)
     if args.task == "book":
-        from contact_gym.envs.book_insertion import BookInsertionEnv
-
-        env = BookInsertionEnv(width=160, height=120)
-        policy = BookInsertionPolicy.for_env(
-            env, contact_fn=contact_fn, config=BookPolicyConfig(side_hint=args.side_hint)
-        )
+        env = module.BookInsertionEnv(width=160, height=120, env_config=timing)
+        config = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
+        policy = BookInsertionPolicy.for_env(env, contact_fn=contact_fn, config=config)
     elif args.task == "push":
-        from contact_gym.envs.tool_push import ToolPushEnv
-
-        env = ToolPushEnv(width=160, height=120)
+        env = module.ToolPushEnv(width=160, height=120, env_config=timing)
         policy = ToolPushPolicy.for_env(env, contact_fn=contact_fn)
     else:
-        from contact_gym.envs.tool_poke import ToolPokeEnv
-
-        env = ToolPokeEnv(width=160, height=120)
+        env = module.ToolPokeEnv(width=160, height=120, env_config=timing)
         policy = ToolPokePolicy.for_env(env, contact_fn=contact_fn)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     t0 = time.time()

@@ -22,6 +22,7 @@ from contact_gym.envs.tool_poke import ToolPokeConfig, ToolPokeEnv
 from contact_gym.envs.tool_push import ToolPushConfig, ToolPushEnv
 from policies.scripted import (
     BookInsertionPolicy,
+    BookPolicyConfig,
     ToolPokePolicy,
     ToolPushPolicy,
     contacts_from_heatmap,
@@ -196,6 +197,44 @@ def test_book_scripted_policy_tight_clearance():
         # The estimate was off by far more than the clearance: the gap was found by search.
         assert abs(env.params.estimate[1] - env.params.gap_y) > 0.015
     env.close()
+
+
+def test_book_policy_reads_the_gap_from_a_touch():
+    """Set down on a neighbour's edge, the supported span gives the gap's edge and side."""
+    policy = BookInsertionPolicy()  # 3 cm thick book
+    top, width, half = 0.17, 0.04, 0.015
+
+    def gap(ys, estimate=0.0, bottom=0.0):  # ys: contact y relative to the bottom centre
+        pts = np.array([[0.55, bottom + y, top] for y in ys], float).reshape(-1, 3)
+        return policy.gap_from_touch(pts, bottom, top, estimate, width)
+
+    # Supported from the +y end to an edge 5 mm right of the centre: the gap's +y edge is
+    # there, its centre half a width further to -y.
+    assert gap([0.005, half]) == pytest.approx(0.005 - width / 2)
+    assert gap([-half, -0.002]) == pytest.approx(-0.002 + width / 2)
+    assert gap([0.005, half], bottom=0.1) == pytest.approx(0.105 - width / 2)
+    # A lone pivot line: the gap lies on the side nearer the estimate.
+    assert gap([0.002], estimate=0.03) == pytest.approx(0.002 + width / 2)
+    assert gap([0.002], estimate=-0.03) == pytest.approx(0.002 - width / 2)
+    # On a neighbour's top (both ends), nothing on the row, or contacts off the row's top.
+    assert gap([-half, half]) is None
+    assert gap([]) is None
+    assert policy.gap_from_touch(np.array([[0.55, half, top + 0.05]]), 0.0, top, 0, width) is None
+
+
+def test_book_policy_reading_the_edge_is_faster_than_searching(book_env):
+    """Off by about a book's thickness, the read touch finds the gap sooner than the sweep."""
+    seed = next(s for s in range(100) if _estimate_error(book_env, s) > 0.012)
+    read = run_episode(book_env, BookInsertionPolicy.for_env(book_env), seed)
+    sweep = BookInsertionPolicy.for_env(book_env, config=BookPolicyConfig(read_edge=False))
+    searched = run_episode(book_env, sweep, seed)
+    assert read["success"] and searched["success"]
+    assert read["steps"] < searched["steps"]
+
+
+def _estimate_error(env, seed: int) -> float:
+    env.reset(seed=seed)
+    return abs(float(env.params.estimate[1] - env.params.gap_y))
 
 
 def test_book_policy_without_contact_signal(book_env):
