@@ -180,6 +180,9 @@ def test_book_reward_increases_towards_gap_and_success(book_env):
     assert term and info["is_success"]
     assert info["insertion_depth"] >= cfg.insert_depth
     assert r_end > r_half + cfg.success_bonus / 2
+    # No step but the successful one pays: holding the book short of success never does
+    # better than inserting it.
+    assert max(r_start, r_above, r_half) <= 0.0 < r_end
 
 
 def test_book_scripted_policy_tight_clearance():

@@ -27,11 +27,17 @@ terminates) when the depth reaches ``insert_depth`` with the book upright (tilt 
 ``success_max_tilt``) and the total extrinsic contact force below ``success_max_force``.
 The dense reward is
 
-``- dist_weight * |bottom - goal| + depth_weight * min(depth / insert_depth, 1)
+``- dist_weight * |bottom - goal| - depth_weight * (1 - min(depth / insert_depth, 1))
 - force_weight * max(0, F - force_threshold) + success_bonus * success``
 
 with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the top) and
-``F`` the summed normal force of the held book's contacts. Episodes truncate after
+``F`` the summed normal force of the held book's contacts. Every term but the bonus is at
+most 0, so no step is worth more than finishing. (Earlier versions added ``+ depth_weight
+* min(depth / insert_depth, 1)`` instead: an agent then earned more by holding the book
+just short of the success depth than by inserting it, and PPO learnt that; on 4 s
+episodes its rollout success rate rose to 0.89, then fell to 0.3 with the book held
+6-8 cm deep.)
+Episodes truncate after
 ``episode_seconds`` (10 s = 100 steps at 10 Hz by default).
 
 Action
@@ -111,7 +117,7 @@ class BookInsertionConfig:
     success_max_tilt:
         Success requires the book's tilt from vertical to be at most this, rad.
     dist_weight, depth_weight, force_weight, success_bonus:
-        Reward weights (per m, per unit depth fraction, per N, once).
+        Reward weights (per m, per unit of missing depth fraction, per N, once).
     force_threshold:
         Contact force above which the force penalty starts, N.
     """
@@ -390,7 +396,7 @@ class BookInsertionEnv(FrameTaskEnv):
         dist = float(np.linalg.norm(bottom - self.goal_point()))
         reward = (
             -cfg.dist_weight * dist
-            + cfg.depth_weight * min(depth / cfg.insert_depth, 1.0)
+            - cfg.depth_weight * (1.0 - min(depth / cfg.insert_depth, 1.0))
             - cfg.force_weight * max(0.0, force - cfg.force_threshold)
             + cfg.success_bonus * float(success)
         )
