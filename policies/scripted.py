@@ -336,7 +336,7 @@ class BookInsertionPolicy(_TargetPolicy):
         at_plus, at_minus = hi > half - tol, lo < -half + tol
         if at_plus and at_minus:
             return None  # on a neighbour's top
-        if at_plus:  # supported from the +y end to the edge at lo: the gap is below lo
+        if at_plus:  # supported from the +y end to the edge at lo: the gap is on its -y side
             return bottom_y + lo - gap_w / 2.0
         if at_minus:
             return bottom_y + hi + gap_w / 2.0
