@@ -369,6 +369,7 @@ def main(argv: list[str] | None = None) -> dict:
                 f"--model-weights {args.model_weights}: no such file, nor a name of the "
                 f"shipped weights {sorted(PRETRAINED)}"
             )
+    # The options as a training would take them (for --eval-only, only to name the folder).
     named = {
         k: v if getattr(args, k) is None else getattr(args, k) for k, v in TRAINING_DEFAULTS.items()
     }
@@ -380,9 +381,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     if args.eval_only:
         return evaluate_saved(args, out)
-    for key, value in TRAINING_DEFAULTS.items():
-        if getattr(args, key) is None:
-            setattr(args, key, value)
+    vars(args).update(named)
     args.image_size = default_image_size(args)
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv

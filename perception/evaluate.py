@@ -69,8 +69,9 @@ def episode_uses(info: dict[str, Any]) -> list[tuple[str, list[int], int | None,
     """Every ``(what, episode ids, base seed, task)`` a checkpoint's weights have seen.
 
     ``what`` is ``"trained"`` or ``"calibrated"``; the records are the checkpoint's own
-    training data (with its mixed datasets, ``train_info["mix"]``), each calibration of its chain (``calibration["previous"]``) and, for a
-    fine-tuned checkpoint, the same of the checkpoint it started from (``init``).
+    training data (with its mixed datasets, ``train_info["mix"]``), each calibration of its
+    chain (``calibration["previous"]``) and, for a fine-tuned checkpoint, the same of the
+    checkpoint it started from (``init``).
     """
     uses = []
     while info:
