@@ -660,7 +660,12 @@ def evaluate(env, policy, seeds) -> list[dict]:
 
 
 #: ``--task`` of the command line -> module of contact_gym.envs.
-TASK_MODULES = {"book": "book_insertion", "push": "tool_push", "poke": "tool_poke"}
+TASK_MODULES = {
+    "book": "book_insertion",
+    "book-v1": "book_insertion",
+    "push": "tool_push",
+    "poke": "tool_poke",
+}
 
 
 def _main() -> None:
@@ -695,11 +700,12 @@ def _main() -> None:
     import importlib
 
     module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[args.task]}")
-    timing = module.default_env_config()
+    timing = module.gentle_env_config() if args.task == "book-v1" else module.default_env_config()
     if args.episode_seconds is not None:
         timing = dataclasses.replace(timing, episode_seconds=args.episode_seconds)
-    if args.task == "book":
-        env = module.BookInsertionEnv(width=160, height=120, env_config=timing)
+    if args.task.startswith("book"):
+        make = module.make_gentle if args.task == "book-v1" else module.BookInsertionEnv
+        env = make(width=160, height=120, env_config=timing)
         config = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
         policy = BookInsertionPolicy.for_env(env, contact_fn=contact_fn, config=config)
     elif args.task == "push":
@@ -713,8 +719,12 @@ def _main() -> None:
     results = evaluate(env, policy, seeds)
     for seed, r in zip(seeds, results, strict=True):
         extra = ""
-        if args.task == "book":
-            extra = f"clearance {r['info']['clearance'] * 1000:.1f} mm"
+        if args.task.startswith("book"):
+            info = r["info"]
+            extra = (
+                f"clearance {info['clearance'] * 1000:.1f} mm, "
+                f"peak force {info['peak_force']:.1f} N"
+            )
         print(f"seed {seed:3d} success {r['success']!s:5} steps {r['steps']:3d} {extra}")
     n = sum(r["success"] for r in results)
     print(f"{args.task}: {n}/{len(results)} successes ({time.time() - t0:.1f} s)")

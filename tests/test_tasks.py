@@ -185,6 +185,58 @@ def test_book_reward_increases_towards_gap_and_success(book_env):
     assert max(r_start, r_above, r_half) <= 0.0 < r_end
 
 
+def test_book_peak_force_limit_fails_a_hard_press():
+    """With ``peak_force_limit``, pressing the row hard before inserting forfeits success."""
+    limit = 10.0
+    strict = BookInsertionEnv(**SMALL, task_config=BookInsertionConfig(peak_force_limit=limit))
+    for env, pressed in ((strict, True), (strict, False)):
+        _, info = env.reset(seed=5)
+        assert info["peak_force"] == 0.0
+        cfg, hang = env.task_cfg, env.task_cfg.book_size[2]
+        x, top = cfg.shelf_x, info["row_top"]
+        if pressed:  # 4 cm into a neighbour of the gap: ~16 N at 400 N/m
+            side_y = info["gap_y"] + info["gap_width"] / 2 + 0.03
+            _drive(env, np.array([x, side_y, top + 0.02 + hang]))
+            *_, info = _drive(env, np.array([x, side_y, top - 0.04 + hang]), 15)
+            assert info["peak_force"] > limit
+            _drive(env, np.array([x, side_y, top + 0.02 + hang]))
+        gap = np.array([x, info["gap_y"]])
+        _drive(env, np.array([*gap, top + 0.01 + hang]))
+        _, reward, term, _, info = _drive(env, np.array([*gap, top - 0.1 + hang]))
+        assert info["insertion_depth"] >= cfg.insert_depth
+        assert info["is_success"] is (not pressed) and term is (not pressed)
+        assert info["peak_force"] >= info["contact_force"]
+        if pressed:
+            assert reward < 0.0  # no success bonus
+    strict.close()
+    with pytest.raises(ValueError, match="peak_force_limit"):
+        BookInsertionConfig(peak_force_limit=0.0)
+
+
+def test_book_v1_registers_the_gentle_variant():
+    """BookInsertion-v1: v0's env with the peak force limit, 2 cm noise and 6 s episodes;
+    configs given to gym.make replace its own."""
+    import gymnasium as gym
+
+    from contact_gym.envs.book_insertion import gentle_task_config
+
+    env = gym.make("BookInsertion-v1", **SMALL)
+    base = env.unwrapped
+    assert isinstance(base, BookInsertionEnv)
+    assert base.task_cfg == gentle_task_config()
+    assert base.task_cfg.peak_force_limit == 40.0 and base.task_cfg.gap_y_noise_std == 0.02
+    assert base.episode_frames == 60
+    _, info = env.reset(seed=0)
+    assert info["peak_force"] == 0.0
+    env.close()
+    other = gentle_task_config(peak_force_limit=25.0)
+    env = gym.make("BookInsertion-v1", task_config=other, **SMALL)
+    assert env.unwrapped.task_cfg.peak_force_limit == 25.0
+    assert env.unwrapped.task_cfg.force_weight == 0.1
+    env.close()
+    assert BookInsertionConfig().peak_force_limit is None  # v0 unchanged
+
+
 def test_book_scripted_policy_tight_clearance():
     """The contact-guided policy finds and fills a 3 mm-clearance gap from a noisy estimate."""
     env = BookInsertionEnv(

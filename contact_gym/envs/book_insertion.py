@@ -44,10 +44,19 @@ Action
 ------
 ``action_mode="frame"`` only: the EE target displacement over one frame, metres, world
 frame, within +-``max_frame_displacement`` per axis.
+
+Versions
+--------
+``BookInsertion-v0`` is :class:`BookInsertionEnv` with its defaults. ``BookInsertion-v1``
+(:func:`make_gentle`) asks for a gentle insertion: the contact force must stay at most
+``peak_force_limit`` (40 N) at every frame, not only at the end; force above 20 N costs five
+times as much, the estimate's noise is 2 cm and episodes last 6 s
+(:func:`gentle_task_config`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import mujoco
@@ -116,6 +125,11 @@ class BookInsertionConfig:
         Success requires the summed extrinsic normal force to be at most this, N.
     success_max_tilt:
         Success requires the book's tilt from vertical to be at most this, rad.
+    peak_force_limit:
+        If set, success also requires the summed extrinsic normal force to have stayed at
+        most this at the end of every frame of the episode so far (``info["peak_force"]``),
+        N: pressing the row hard anywhere during the search counts, not only at the end.
+        None: only ``success_max_force`` at the success frame.
     dist_weight, depth_weight, force_weight, success_bonus:
         Reward weights (per m, per unit of missing depth fraction, per N, once).
     force_threshold:
@@ -145,6 +159,7 @@ class BookInsertionConfig:
     insert_depth: float = 0.08
     success_max_force: float = 40.0
     success_max_tilt: float = 0.3
+    peak_force_limit: float | None = None
     dist_weight: float = 10.0
     depth_weight: float = 2.0
     force_weight: float = 0.02
@@ -172,6 +187,8 @@ class BookInsertionConfig:
             raise ValueError("insert_depth must be positive and below the row height")
         if self.insert_depth >= self.book_size[2]:
             raise ValueError("insert_depth must be smaller than the held book's height")
+        if self.peak_force_limit is not None and self.peak_force_limit <= 0:
+            raise ValueError("BookInsertionConfig.peak_force_limit must be positive or None")
 
 
 @dataclass
@@ -217,6 +234,7 @@ class BookInsertionEnv(FrameTaskEnv):
         # Task parameters must exist before the base __init__ builds its first scene.
         self.params = self._default_params()
         self._shelf_body = -1
+        self.peak_force = 0.0  # N, the largest frame-end contact force this episode
         super().__init__(
             env_config or default_env_config(),
             impedance_config,
@@ -388,10 +406,12 @@ class BookInsertionEnv(FrameTaskEnv):
         depth = self.insertion_depth(bottom)
         contacts = info["contacts"]
         force = float(np.sum(contacts.force_normal)) if len(contacts) else 0.0
+        self.peak_force = max(self.peak_force, force)
         success = bool(
             depth >= cfg.insert_depth
             and force <= cfg.success_max_force
             and tilt <= cfg.success_max_tilt
+            and (cfg.peak_force_limit is None or self.peak_force <= cfg.peak_force_limit)
         )
         dist = float(np.linalg.norm(bottom - self.goal_point()))
         reward = (
@@ -410,10 +430,51 @@ class BookInsertionEnv(FrameTaskEnv):
             book_bottom=bottom,
             book_tilt=tilt,
             contact_force=force,
+            peak_force=self.peak_force,
         )
         return float(reward), success
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self.peak_force = 0.0
         obs, info = super().reset(seed=seed, options=options)
         self._task_reward(info)  # the task keys of info on reset too
         return obs, info
+
+
+# ---------------------------------------------------------------------- BookInsertion-v1
+def gentle_env_config() -> EnvConfig:
+    """Timing of BookInsertion-v1: as v0's (:func:`default_env_config`) with 6 s episodes."""
+    return dataclasses.replace(default_env_config(), episode_seconds=6.0)
+
+
+def gentle_task_config(**overrides) -> BookInsertionConfig:
+    """Task parameters of BookInsertion-v1: insert *gently*, with less time and a worse
+    estimate than v0.
+
+    v0 checks the contact force (at most ``success_max_force``, 40 N) only at the success
+    frame. PPO without contact observations then learns (measured on v0 with 3 s episodes,
+    this noise and the start over the estimate) to set the book on the row beside the estimate, press it down with
+    18-70 N and slide it across at up to 2 cm a frame until it drops into the gap: a search
+    that needs no contact location and would damage real books. v1 applies the same 40 N
+    to every frame of the episode (``peak_force_limit``; the scripted contact-guided
+    policy stays below 24 N), charges force above 20 N five times as much
+    (``force_weight``), widens the estimate's noise to 2 cm and gives 6 s
+    (:func:`gentle_env_config`). ``overrides``: other field values.
+    """
+    values = {"gap_y_noise_std": 0.02, "peak_force_limit": 40.0, "force_weight": 0.1}
+    values.update(overrides)
+    return BookInsertionConfig(**values)
+
+
+def make_gentle(
+    task_config: BookInsertionConfig | None = None,
+    env_config: EnvConfig | None = None,
+    **kwargs,
+) -> BookInsertionEnv:
+    """``BookInsertion-v1``: :class:`BookInsertionEnv` with :func:`gentle_task_config` and
+    :func:`gentle_env_config` unless other configs are given; ``kwargs`` as for the env."""
+    return BookInsertionEnv(
+        task_config=task_config or gentle_task_config(),
+        env_config=env_config or gentle_env_config(),
+        **kwargs,
+    )
