@@ -9,8 +9,8 @@ frame. Where the contact points come from is a plug-in (a callable ``contact_fn(
 * any perception model can be adapted the same way, e.g. a predicted contact heatmap
   back-projected with the depth image (:func:`contacts_from_heatmap`).
 
-Run ``python -m policies.scripted --task book --seeds 20`` (``push``, ``poke``) to measure
-success rates; ``--contact none`` runs a policy blind.
+Run ``python -m policies.scripted --task book --seeds 20`` (``book-v1``, ``push``,
+``poke``) to measure success rates; ``--contact none`` runs a policy blind.
 """
 
 from __future__ import annotations

@@ -453,11 +453,11 @@ def gentle_task_config(**overrides) -> BookInsertionConfig:
 
     v0 checks the contact force (at most ``success_max_force``, 40 N) only at the success
     frame. PPO without contact observations then learns (measured on v0 with 3 s episodes,
-    this noise and the start over the estimate) to set the book on the row beside the estimate, press it down with
-    18-70 N and slide it across at up to 2 cm a frame until it drops into the gap: a search
-    that needs no contact location and would damage real books. v1 applies the same 40 N
-    to every frame of the episode (``peak_force_limit``; the scripted contact-guided
-    policy stays below 24 N), charges force above 20 N five times as much
+    this noise and the start over the estimate) to set the book on the row beside the
+    estimate and slide it across, pressed down hard (a median peak of 57 N), until it drops
+    into the gap: a search that needs no contact location and would damage real books. v1
+    applies the same 40 N to every frame of the episode (``peak_force_limit``; the scripted
+    contact-guided policy stays below 24 N), charges force above 20 N five times as much
     (``force_weight``), widens the estimate's noise to 2 cm and gives 6 s
     (:func:`gentle_env_config`). ``overrides``: other field values.
     """
