@@ -700,11 +700,12 @@ def _main() -> None:
     import importlib
 
     module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[args.task]}")
-    timing = module.gentle_env_config() if args.task == "book-v1" else module.default_env_config()
+    gentle = args.task == "book-v1"
+    timing = module.gentle_env_config() if gentle else module.default_env_config()
     if args.episode_seconds is not None:
         timing = dataclasses.replace(timing, episode_seconds=args.episode_seconds)
     if args.task.startswith("book"):
-        make = module.make_gentle if args.task == "book-v1" else module.BookInsertionEnv
+        make = module.make_gentle if gentle else module.BookInsertionEnv
         env = make(width=160, height=120, env_config=timing)
         config = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
         policy = BookInsertionPolicy.for_env(env, contact_fn=contact_fn, config=config)
