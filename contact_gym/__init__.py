@@ -16,7 +16,7 @@ __version__ = "0.1.0"
 _ENVS = {
     "ContactPanda-v0": "contact_gym.envs.contact_panda:ContactPandaEnv",
     "BookInsertion-v0": "contact_gym.envs.book_insertion:BookInsertionEnv",
-    "BookInsertion-v1": "contact_gym.envs.book_insertion:make_gentle",
+    "BookInsertionGentle-v0": "contact_gym.envs.book_insertion:make_gentle",
     "ToolPush-v0": "contact_gym.envs.tool_push:ToolPushEnv",
     "ToolPoke-v0": "contact_gym.envs.tool_poke:ToolPokeEnv",
 }

@@ -9,7 +9,7 @@ frame. Where the contact points come from is a plug-in (a callable ``contact_fn(
 * any perception model can be adapted the same way, e.g. a predicted contact heatmap
   back-projected with the depth image (:func:`contacts_from_heatmap`).
 
-Run ``python -m policies.scripted --task book --seeds 20`` (``book-v1``, ``push``,
+Run ``python -m policies.scripted --task book --seeds 20`` (``book-gentle``, ``push``,
 ``poke``) to measure success rates; ``--contact none`` runs a policy blind.
 """
 
@@ -662,7 +662,7 @@ def evaluate(env, policy, seeds) -> list[dict]:
 #: ``--task`` of the command line -> module of contact_gym.envs.
 TASK_MODULES = {
     "book": "book_insertion",
-    "book-v1": "book_insertion",
+    "book-gentle": "book_insertion",
     "push": "tool_push",
     "poke": "tool_poke",
 }
@@ -700,7 +700,7 @@ def _main() -> None:
     import importlib
 
     module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[args.task]}")
-    gentle = args.task == "book-v1"
+    gentle = args.task == "book-gentle"
     timing = module.gentle_env_config() if gentle else module.default_env_config()
     if args.episode_seconds is not None:
         timing = dataclasses.replace(timing, episode_seconds=args.episode_seconds)

@@ -213,14 +213,14 @@ def test_book_peak_force_limit_fails_a_hard_press():
         BookInsertionConfig(peak_force_limit=0.0)
 
 
-def test_book_v1_registers_the_gentle_variant():
-    """BookInsertion-v1: v0's env with the peak force limit, 2 cm noise and 6 s episodes;
-    configs given to gym.make replace its own."""
+def test_book_gentle_variant_is_registered():
+    """BookInsertionGentle-v0: v0's env with the peak force limit, 2 cm noise and 6 s
+    episodes; configs given to gym.make replace its own."""
     import gymnasium as gym
 
     from contact_gym.envs.book_insertion import gentle_task_config
 
-    env = gym.make("BookInsertion-v1", **SMALL)
+    env = gym.make("BookInsertionGentle-v0", **SMALL)
     base = env.unwrapped
     assert isinstance(base, BookInsertionEnv)
     assert base.task_cfg == gentle_task_config()
@@ -230,7 +230,7 @@ def test_book_v1_registers_the_gentle_variant():
     assert info["peak_force"] == 0.0
     env.close()
     other = gentle_task_config(peak_force_limit=25.0)
-    env = gym.make("BookInsertion-v1", task_config=other, **SMALL)
+    env = gym.make("BookInsertionGentle-v0", task_config=other, **SMALL)
     assert env.unwrapped.task_cfg.peak_force_limit == 25.0
     assert env.unwrapped.task_cfg.force_weight == 0.1
     env.close()

@@ -47,7 +47,7 @@ frame, within +-``max_frame_displacement`` per axis.
 
 Versions
 --------
-``BookInsertion-v0`` is :class:`BookInsertionEnv` with its defaults. ``BookInsertion-v1``
+``BookInsertion-v0`` is :class:`BookInsertionEnv` with its defaults. ``BookInsertionGentle-v0``
 (:func:`make_gentle`) asks for a gentle insertion: the contact force must stay at most
 ``peak_force_limit`` (40 N) at every frame, not only at the end; force above 20 N costs five
 times as much, the estimate's noise is 2 cm and episodes last 6 s
@@ -441,21 +441,21 @@ class BookInsertionEnv(FrameTaskEnv):
         return obs, info
 
 
-# ---------------------------------------------------------------------- BookInsertion-v1
+# ---------------------------------------------------------------------- BookInsertionGentle-v0
 def gentle_env_config() -> EnvConfig:
-    """Timing of BookInsertion-v1: as v0's (:func:`default_env_config`) with 6 s episodes."""
+    """Timing of BookInsertionGentle-v0: as v0's (:func:`default_env_config`) with 6 s episodes."""
     return dataclasses.replace(default_env_config(), episode_seconds=6.0)
 
 
 def gentle_task_config(**overrides) -> BookInsertionConfig:
-    """Task parameters of BookInsertion-v1: insert *gently*, with less time and a worse
+    """Task parameters of BookInsertionGentle-v0: insert *gently*, with less time and a worse
     estimate than v0.
 
     v0 checks the contact force (at most ``success_max_force``, 40 N) only at the success
     frame. PPO without contact observations then learns (measured on v0 with 3 s episodes,
     this noise and the start over the estimate) to set the book on the row beside the
     estimate and slide it across, pressed down hard (a median peak of 57 N), until it drops
-    into the gap: a search that needs no contact location and would damage real books. v1
+    into the gap: a search that needs no contact location and would damage real books. It
     applies the same 40 N to every frame of the episode (``peak_force_limit``; the scripted
     contact-guided policy stays below 24 N), charges force above 20 N five times as much
     (``force_weight``), widens the estimate's noise to 2 cm and gives 6 s
@@ -471,7 +471,7 @@ def make_gentle(
     env_config: EnvConfig | None = None,
     **kwargs,
 ) -> BookInsertionEnv:
-    """``BookInsertion-v1``: :class:`BookInsertionEnv` with :func:`gentle_task_config` and
+    """``BookInsertionGentle-v0``: :class:`BookInsertionEnv` with :func:`gentle_task_config` and
     :func:`gentle_env_config` unless other configs are given; ``kwargs`` as for the env."""
     return BookInsertionEnv(
         task_config=task_config or gentle_task_config(),
