@@ -213,6 +213,27 @@ def test_book_peak_force_limit_fails_a_hard_press():
         BookInsertionConfig(peak_force_limit=0.0)
 
 
+def test_book_limit_penalty_charges_frames_over_the_limit():
+    """``limit_penalty`` is subtracted at each frame above ``peak_force_limit``, not below."""
+    limit, penalty = 10.0, 7.0
+    rewards = {}
+    for charged in (0.0, penalty):
+        cfg = BookInsertionConfig(peak_force_limit=limit, limit_penalty=charged)
+        env = BookInsertionEnv(**SMALL, task_config=cfg)
+        _, info = env.reset(seed=5)
+        x, top, hang = cfg.shelf_x, info["row_top"], cfg.book_size[2]
+        side_y = info["gap_y"] + info["gap_width"] / 2 + 0.03
+        _, above, *_, info_above = _drive(env, np.array([x, side_y, top + 0.02 + hang]))
+        _, pressed, *_, info_pressed = _drive(env, np.array([x, side_y, top - 0.04 + hang]), 15)
+        rewards[charged] = (above, pressed)
+        env.close()
+    assert info_above["contact_force"] <= limit < info_pressed["contact_force"]
+    assert rewards[penalty][0] == pytest.approx(rewards[0.0][0])
+    assert rewards[0.0][1] - rewards[penalty][1] == pytest.approx(penalty)
+    with pytest.raises(ValueError, match="limit_penalty"):
+        BookInsertionConfig(limit_penalty=-1.0)
+
+
 def test_book_gentle_variant_is_registered():
     """BookInsertionGentle-v0: v0's env with the peak force limit, 2 cm noise and 6 s
     episodes; configs given to gym.make replace its own."""
@@ -225,6 +246,7 @@ def test_book_gentle_variant_is_registered():
     assert isinstance(base, BookInsertionEnv)
     assert base.task_cfg == gentle_task_config()
     assert base.task_cfg.peak_force_limit == 40.0 and base.task_cfg.gap_y_noise_std == 0.02
+    assert base.task_cfg.limit_penalty == base.task_cfg.success_bonus
     assert base.episode_frames == 60
     _, info = env.reset(seed=0)
     assert info["peak_force"] == 0.0
@@ -234,7 +256,8 @@ def test_book_gentle_variant_is_registered():
     assert env.unwrapped.task_cfg.peak_force_limit == 25.0
     assert env.unwrapped.task_cfg.force_weight == 0.1
     env.close()
-    assert BookInsertionConfig().peak_force_limit is None  # v0 unchanged
+    v0 = BookInsertionConfig()
+    assert v0.peak_force_limit is None and v0.limit_penalty == 0.0  # v0 unchanged
 
 
 def test_book_scripted_policy_tight_clearance():

@@ -28,10 +28,12 @@ terminates) when the depth reaches ``insert_depth`` with the book upright (tilt 
 The dense reward is
 
 ``- dist_weight * |bottom - goal| - depth_weight * (1 - min(depth / insert_depth, 1))
-- force_weight * max(0, F - force_threshold) + success_bonus * success``
+- force_weight * max(0, F - force_threshold) - limit_penalty * [F > peak_force_limit]
++ success_bonus * success``
 
 with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the top) and
-``F`` the summed normal force of the held book's contacts. Every term but the bonus is at
+``F`` the summed normal force of the held book's contacts (the limit term only with a
+``peak_force_limit``). Every term but the bonus is at
 most 0, so no step is worth more than finishing. (Earlier versions added ``+ depth_weight
 * min(depth / insert_depth, 1)`` instead: an agent then earned more by holding the book
 just short of the success depth than by inserting it, and PPO learnt that; on 4 s
@@ -49,9 +51,9 @@ Versions
 --------
 ``BookInsertion-v0`` is :class:`BookInsertionEnv` with its defaults. ``BookInsertionGentle-v0``
 (:func:`make_gentle`) asks for a gentle insertion: the contact force must stay at most
-``peak_force_limit`` (40 N) at every frame, not only at the end; force above 20 N costs five
-times as much, the estimate's noise is 2 cm and episodes last 6 s
-(:func:`gentle_task_config`).
+``peak_force_limit`` (40 N) at every frame, not only at the end, and each frame above it
+costs ``limit_penalty`` (as much as success is worth); force above 20 N costs five times as
+much, the estimate's noise is 2 cm and episodes last 6 s (:func:`gentle_task_config`).
 """
 
 from __future__ import annotations
@@ -130,6 +132,11 @@ class BookInsertionConfig:
         most this at the end of every frame of the episode so far (``info["peak_force"]``),
         N: pressing the row hard anywhere during the search counts, not only at the end.
         None: only ``success_max_force`` at the success frame.
+    limit_penalty:
+        Reward subtracted at every frame whose summed extrinsic normal force is above
+        ``peak_force_limit`` (unused without a limit). Without it the only cost of crossing
+        the limit, beyond the force term, is the success bonus lost many frames later, which
+        nothing in the observation shows.
     dist_weight, depth_weight, force_weight, success_bonus:
         Reward weights (per m, per unit of missing depth fraction, per N, once).
     force_threshold:
@@ -160,6 +167,7 @@ class BookInsertionConfig:
     success_max_force: float = 40.0
     success_max_tilt: float = 0.3
     peak_force_limit: float | None = None
+    limit_penalty: float = 0.0
     dist_weight: float = 10.0
     depth_weight: float = 2.0
     force_weight: float = 0.02
@@ -189,6 +197,8 @@ class BookInsertionConfig:
             raise ValueError("insert_depth must be smaller than the held book's height")
         if self.peak_force_limit is not None and self.peak_force_limit <= 0:
             raise ValueError("BookInsertionConfig.peak_force_limit must be positive or None")
+        if self.limit_penalty < 0:
+            raise ValueError("BookInsertionConfig.limit_penalty must be at least 0")
 
 
 @dataclass
@@ -414,10 +424,12 @@ class BookInsertionEnv(FrameTaskEnv):
             and (cfg.peak_force_limit is None or self.peak_force <= cfg.peak_force_limit)
         )
         dist = float(np.linalg.norm(bottom - self.goal_point()))
+        over_limit = cfg.peak_force_limit is not None and force > cfg.peak_force_limit
         reward = (
             -cfg.dist_weight * dist
             - cfg.depth_weight * (1.0 - min(depth / cfg.insert_depth, 1.0))
             - cfg.force_weight * max(0.0, force - cfg.force_threshold)
+            - cfg.limit_penalty * float(over_limit)
             + cfg.success_bonus * float(success)
         )
         info.update(
@@ -457,11 +469,19 @@ def gentle_task_config(**overrides) -> BookInsertionConfig:
     estimate and slide it across, pressed down hard (a median peak of 57 N), until it drops
     into the gap: a search that needs no contact location and would damage real books. It
     applies the same 40 N to every frame of the episode (``peak_force_limit``; the scripted
-    contact-guided policy stays below 24 N), charges force above 20 N five times as much
+    contact-guided policy stays below 24 N) and charges each frame above it
+    ``limit_penalty`` = ``success_bonus``: without that charge PPO agents with ground-truth
+    contacts found the gap and inserted the book, but had crossed 40 N on the way, unseen,
+    in 14 of their 18 failures out of 60. It charges force above 20 N five times as much
     (``force_weight``), widens the estimate's noise to 2 cm and gives 6 s
     (:func:`gentle_env_config`). ``overrides``: other field values.
     """
-    values = {"gap_y_noise_std": 0.02, "peak_force_limit": 40.0, "force_weight": 0.1}
+    values = {
+        "gap_y_noise_std": 0.02,
+        "peak_force_limit": 40.0,
+        "limit_penalty": 10.0,
+        "force_weight": 0.1,
+    }
     values.update(overrides)
     return BookInsertionConfig(**values)
 
