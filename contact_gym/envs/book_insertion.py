@@ -470,9 +470,9 @@ def gentle_task_config(**overrides) -> BookInsertionConfig:
     into the gap: a search that needs no contact location and would damage real books. It
     applies the same 40 N to every frame of the episode (``peak_force_limit``; the scripted
     contact-guided policy stays below 24 N) and charges each frame above it
-    ``limit_penalty`` = ``success_bonus``: without that charge PPO agents with ground-truth
-    contacts found the gap and inserted the book, but had crossed 40 N on the way, unseen,
-    in 14 of their 18 failures out of 60. It charges force above 20 N five times as much
+    ``limit_penalty`` = ``success_bonus``: without that charge a PPO agent with ground-truth
+    contacts (160,000 steps, seed 0, mean action) had found the gap and inserted the book,
+    but crossed 40 N on the way, unseen, in 14 of its 18 failures over 60 held-out episodes. It charges force above 20 N five times as much
     (``force_weight``), widens the estimate's noise to 2 cm and gives 6 s
     (:func:`gentle_env_config`). ``overrides``: other field values.
     """
