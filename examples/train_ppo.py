@@ -59,14 +59,17 @@ def make_env(
     model_map: str = "probability",
     heatmap_crop: tuple[int, int] | None = None,
     model_weights: str | None = None,
+    observe_target: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
     ``heatmap_crop``: (rows, cols) of the contact heatmap's window around the EE, px;
     None: the wrapper's default (90x110). ``model_weights``: the checkpoint of
-    ``contact="model"`` (None: the shipped weights).
+    ``contact="model"`` (None: the shipped weights). ``observe_target``: add
+    ``obs["target_offset"]``, the impedance target's lead over the EE (m, world frame).
     """
-    kwargs = {"obs_keys": ("proprio", "ee_pixel")}
+    keys = ("proprio", "ee_pixel", "target_offset") if observe_target else ("proprio", "ee_pixel")
+    kwargs = {"obs_keys": keys}
     if image_size is not None:
         kwargs["height"], kwargs["width"] = image_size
     env = gym.make(task, **kwargs)
@@ -101,6 +104,7 @@ def env_from_args(args):
         args.model_map,
         args.heatmap_crop,
         args.model_weights,
+        args.observe_target,
     )
 
 
@@ -223,6 +227,13 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
                 f"{recorded[0]}x{recorded[1]} (eval.json), and its EE pixel and contact "
                 "heatmap are in image pixels; evaluate with that"
             )
+    trained_target = bool(trained.get("observe_target", False))
+    if args.observe_target and not trained_target:
+        raise ValueError(
+            f"--observe-target: the agent in {out} was trained without obs['target_offset'] "
+            "(eval.json); evaluate it without the flag"
+        )
+    args.observe_target = trained_target
     for key in ("task", "seed", "contact"):
         if getattr(args, key) is None:
             setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))
@@ -280,7 +291,7 @@ def evaluate_saved(args, out: Path) -> dict:
     mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
     result["successes_mean_action"] = mean_action["successes"]
-    keep = ("timesteps", "n_envs", "train_seconds", "image_size", "heatmap_crop")
+    keep = ("timesteps", "n_envs", "train_seconds", "image_size", "heatmap_crop", "observe_target")
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
         task=args.task,
@@ -350,6 +361,13 @@ def main(argv: list[str] | None = None) -> dict:
         metavar=("H", "W"),
         help="contact heatmap window around the EE, px; default 90 110 (the paper's). It is "
         "in pixels: scale it with --image-size to keep the scene area it shows",
+    )
+    parser.add_argument(
+        "--observe-target",
+        action="store_true",
+        help="add obs['target_offset'], how far the impedance target leads the EE (m, world): "
+        "the spring stretch that sets the force of the next touch; with --eval-only, taken "
+        "from the training",
     )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
@@ -435,6 +453,7 @@ def main(argv: list[str] | None = None) -> dict:
         seed=args.seed,
         image_size=list(args.image_size),
         heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
+        observe_target=args.observe_target,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

@@ -35,7 +35,7 @@ from contact_gym import camera as cam
 from contact_gym import contacts as con
 from contact_gym import control, robot, scene
 
-OBS_KEYS = ("depth", "rgb", "proprio", "ee_pixel", "held_mask")
+OBS_KEYS = ("depth", "rgb", "proprio", "ee_pixel", "held_mask", "target_offset")
 DEFAULT_OBS_KEYS = ("depth", "proprio", "ee_pixel")
 #: Layout of ``obs["proprio"]``: 7 joint angles (rad), 7 joint velocities (rad/s),
 #: EE position (m, world), EE orientation quaternion (w, x, y, z, world).
@@ -48,6 +48,10 @@ PROPRIO_SLICES = {
 PROPRIO_DIM = 21
 #: Finite bounds of the proprio Box (far outside what the arm reaches: rad, rad/s, m).
 PROPRIO_BOUND = 1e3
+#: ``obs["target_offset"]`` (opt-in): the impedance target's position minus the EE's, m, world
+#: frame. Frame actions move the target, not the EE; at full speed or against a contact the
+#: target runs centimetres ahead, and that lead (the spring's stretch) is what sets the force
+#: at the next touch, yet it is invisible in ``proprio``.
 _INSTABILITY_WARNINGS = np.array(
     [
         int(mujoco.mjtWarning.mjWARN_BADQPOS),
@@ -294,6 +298,7 @@ class ContactPandaEnv(gym.Env):
             "proprio": spaces.Box(-PROPRIO_BOUND, PROPRIO_BOUND, (PROPRIO_DIM,), np.float32),
             "ee_pixel": spaces.Box(-1e4, 1e4, (2,), np.float32),
             "held_mask": spaces.Box(0, 1, (h, w), np.uint8),
+            "target_offset": spaces.Box(-PROPRIO_BOUND, PROPRIO_BOUND, (3,), np.float32),
         }
         chosen = {k: all_spaces[k] for k in self.obs_keys}
         chosen.update(self._task_observation_space())
@@ -509,6 +514,9 @@ class ContactPandaEnv(gym.Env):
             obs["ee_pixel"] = np.clip(ee_uv[0], -1e4, 1e4).astype(np.float32)
         if "held_mask" in self.obs_keys:
             obs["held_mask"] = self.render_held_mask()
+        if "target_offset" in self.obs_keys:
+            offset = self.controller.target_pos(self.data) - ee_pos
+            obs["target_offset"] = np.clip(offset, -PROPRIO_BOUND, PROPRIO_BOUND).astype(np.float32)
         obs.update(self._task_observation())
         contacts = self.extractor.extract(self.data, self.K, T, depth, self.cfg.visibility_tol)
         h, w = depth.shape
