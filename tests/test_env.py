@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym import camera, robot
 from contact_gym.envs import ContactPandaEnv, EnvConfig
+from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from contact_gym.scene import SceneConfig
 from policies.exploration import OUExplorationPolicy
 
@@ -43,6 +44,18 @@ def test_gym_make_and_spaces():
 
 def test_gymnasium_env_checker(small_env):
     check_env(small_env, skip_render_check=True)
+
+
+def test_target_offset_is_the_impedance_target_minus_the_ee():
+    env = ContactPandaEnv(**SMALL, obs_keys=("proprio", "target_offset"))
+    check_env(env, skip_render_check=True)
+    env.reset(seed=2)
+    for _ in range(3):  # full speed down: the target runs ahead of the EE
+        obs, _, _, _, info = env.step(np.array([0.0, 0.0, -0.02]))
+    ee = obs["proprio"][PROPRIO_SLICES["ee_pos"]]
+    np.testing.assert_allclose(obs["target_offset"], info["target_pos"] - ee, atol=1e-6)
+    assert obs["target_offset"][2] < -0.005
+    env.close()
 
 
 def test_sb3_env_checker(small_env):
@@ -219,6 +232,7 @@ def test_bad_configuration_is_rejected():
 _DETERMINISM_SCRIPT = """
 import hashlib, json, numpy as np
 from contact_gym.envs import ContactPandaEnv, EnvConfig
+from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from policies.exploration import OUExplorationPolicy
 env = ContactPandaEnv(width=80, height=60, env_config=EnvConfig(action_mode="tick"))
 obs, info = env.reset(seed=7)

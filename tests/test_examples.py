@@ -37,7 +37,22 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path):
     again = train_ppo.main(
         ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
-    assert again["timesteps"] == 64
+    assert again["timesteps"] == 64 and again["observe_target"] is False
+    with pytest.raises(ValueError, match="trained without obs\\['target_offset'\\]"):
+        train_ppo.main(["--eval-only", "--observe-target", "--no-video", "--out", str(tmp_path)])
+
+
+def test_observe_target_is_recorded_and_kept_by_eval_only(tmp_path):
+    out = ["--out", str(tmp_path)]
+    trained = train_ppo.main(
+        ["--observe-target", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1"]
+        + ["--no-video", *out]
+    )
+    assert trained["observe_target"] is True
+    # The saved policy takes a 3-vector more; evaluating it without the key would fail.
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["observe_target"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
 
 
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
