@@ -48,10 +48,6 @@ PROPRIO_SLICES = {
 PROPRIO_DIM = 21
 #: Finite bounds of the proprio Box (far outside what the arm reaches: rad, rad/s, m).
 PROPRIO_BOUND = 1e3
-#: ``obs["target_offset"]`` (opt-in): the impedance target's position minus the EE's, m, world
-#: frame. Frame actions move the target, not the EE; at full speed or against a contact the
-#: target runs centimetres ahead, and that lead (the spring's stretch) is what sets the force
-#: at the next touch, yet it is invisible in ``proprio``.
 _INSTABILITY_WARNINGS = np.array(
     [
         int(mujoco.mjtWarning.mjWARN_BADQPOS),
@@ -515,6 +511,8 @@ class ContactPandaEnv(gym.Env):
         if "held_mask" in self.obs_keys:
             obs["held_mask"] = self.render_held_mask()
         if "target_offset" in self.obs_keys:
+            # Opt-in (m, world): actions move the target, not the EE, and its lead (the
+            # spring's stretch) sets the force of the next touch, which proprio cannot show.
             offset = self.controller.target_pos(self.data) - ee_pos
             obs["target_offset"] = np.clip(offset, -PROPRIO_BOUND, PROPRIO_BOUND).astype(np.float32)
         obs.update(self._task_observation())
