@@ -232,7 +232,6 @@ def test_bad_configuration_is_rejected():
 _DETERMINISM_SCRIPT = """
 import hashlib, json, numpy as np
 from contact_gym.envs import ContactPandaEnv, EnvConfig
-from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from policies.exploration import OUExplorationPolicy
 env = ContactPandaEnv(width=80, height=60, env_config=EnvConfig(action_mode="tick"))
 obs, info = env.reset(seed=7)
