@@ -17,6 +17,7 @@ _ENVS = {
     "ContactPanda-v0": "contact_gym.envs.contact_panda:ContactPandaEnv",
     "BookInsertion-v0": "contact_gym.envs.book_insertion:BookInsertionEnv",
     "BookInsertionGentle-v0": "contact_gym.envs.book_insertion:make_gentle",
+    "BookInsertionNoSlide-v0": "contact_gym.envs.book_insertion:make_no_slide",
     "ToolPush-v0": "contact_gym.envs.tool_push:ToolPushEnv",
     "ToolPoke-v0": "contact_gym.envs.tool_poke:ToolPokeEnv",
 }

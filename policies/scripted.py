@@ -663,6 +663,7 @@ def evaluate(env, policy, seeds) -> list[dict]:
 TASK_MODULES = {
     "book": "book_insertion",
     "book-gentle": "book_insertion",
+    "book-no-slide": "book_insertion",
     "push": "tool_push",
     "poke": "tool_poke",
 }
@@ -700,12 +701,13 @@ def _main() -> None:
     import importlib
 
     module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[args.task]}")
-    gentle = args.task == "book-gentle"
+    gentle = args.task in ("book-gentle", "book-no-slide")
     timing = module.gentle_env_config() if gentle else module.default_env_config()
     if args.episode_seconds is not None:
         timing = dataclasses.replace(timing, episode_seconds=args.episode_seconds)
     if args.task.startswith("book"):
-        make = module.make_gentle if gentle else module.BookInsertionEnv
+        makers = {"book-gentle": "make_gentle", "book-no-slide": "make_no_slide"}
+        make = getattr(module, makers.get(args.task, "BookInsertionEnv"))
         env = make(width=160, height=120, env_config=timing)
         config = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
         policy = BookInsertionPolicy.for_env(env, contact_fn=contact_fn, config=config)
@@ -724,7 +726,8 @@ def _main() -> None:
             info = r["info"]
             extra = (
                 f"clearance {info['clearance'] * 1000:.1f} mm, "
-                f"peak force {info['peak_force']:.1f} N"
+                f"peak force {info['peak_force']:.1f} N, "
+                f"slid {info['slide'] * 100:.1f} cm on the row"
             )
         print(f"seed {seed:3d} success {r['success']!s:5} steps {r['steps']:3d} {extra}")
     n = sum(r["success"] for r in results)

@@ -260,6 +260,80 @@ def test_book_gentle_variant_is_registered():
     assert v0.peak_force_limit is None and v0.limit_penalty == 0.0  # v0 unchanged
 
 
+def test_book_max_slide_fails_a_sweep_on_the_row():
+    """``max_slide``: sliding the book along the row's top is summed in ``info["slide"]`` and
+    charged ``slide_weight`` per metre; past ``max_slide`` an insertion no longer succeeds.
+    Moving the book lifted off the row does not count."""
+    weight = 100.0
+    cfg = BookInsertionConfig(max_slide=0.02, slide_weight=weight, peak_force_limit=None)
+    env = BookInsertionEnv(**SMALL, task_config=cfg)
+    hang = cfg.book_size[2]
+    for slid in (True, False):
+        _, info = env.reset(seed=5)
+        assert info["slide"] == 0.0
+        x, top, gap_y = cfg.shelf_x, info["row_top"], info["gap_y"]
+        side_y = gap_y + info["gap_width"] / 2 + 0.05  # on a neighbour's top, 5 cm off
+        _drive(env, np.array([x, side_y, top + 0.01 + hang]))
+        assert env.slide == 0.0
+        # Set down on the row with a light press (~4 N at 400 N/m).
+        *_, info = _drive(env, np.array([x, side_y, top - 0.01 + hang]), 10)
+        assert env.resting_on_row(info["contacts"], info["book_bottom"])
+        before = info["slide"]
+        assert before < 0.005  # setting down barely moves the bottom sideways
+        if slid:  # the target 4 cm along the row's top, pressed on it, away from the gap
+            for _ in range(8):
+                *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
+            assert info["slide"] > before + 0.02
+        _drive(env, np.array([x, info["book_bottom"][1], top + 0.01 + hang]))
+        lifted = env.slide
+        _drive(env, np.array([x, gap_y, top + 0.01 + hang]))
+        assert env.slide == pytest.approx(lifted)  # moved in the air: not counted
+        *_, term, _, info = _drive(env, np.array([x, gap_y, top - 0.1 + hang]))
+        assert info["insertion_depth"] >= cfg.insert_depth
+        assert info["is_success"] is (not slid) and term is (not slid)
+        assert info["slide"] <= cfg.max_slide or slid
+    env.close()
+    # The charge: the same slide with and without slide_weight, reward for reward.
+    charged = {}
+    for w in (0.0, weight):
+        env = BookInsertionEnv(**SMALL, task_config=dataclasses.replace(cfg, slide_weight=w))
+        _, info = env.reset(seed=5)
+        side_y = info["gap_y"] + info["gap_width"] / 2 + 0.05
+        _drive(env, np.array([cfg.shelf_x, side_y, info["row_top"] + 0.01 + hang]))
+        _drive(env, np.array([cfg.shelf_x, side_y, info["row_top"] - 0.01 + hang]), 10)
+        slide0 = env.slide
+        total = 0.0
+        for _ in range(4):
+            _, reward, *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
+            total += reward
+        charged[w] = (total, info["slide"] - slide0)
+        env.close()
+    assert charged[0.0][1] == pytest.approx(charged[weight][1]) and charged[0.0][1] > 0.001
+    assert charged[0.0][0] - charged[weight][0] == pytest.approx(weight * charged[0.0][1])
+    for bad in ({"max_slide": -0.01}, {"slide_weight": -1.0}, {"on_top_band": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            BookInsertionConfig(**bad)
+
+
+def test_book_no_slide_variant_is_registered():
+    """BookInsertionNoSlide-v0: the gentle variant with a 2 cm slide allowance."""
+    import gymnasium as gym
+
+    from contact_gym.envs.book_insertion import gentle_task_config, no_slide_task_config
+
+    env = gym.make("BookInsertionNoSlide-v0", **SMALL)
+    base = env.unwrapped
+    assert base.task_cfg == no_slide_task_config()
+    assert base.task_cfg.max_slide == 0.02 and base.task_cfg.slide_weight == 250.0
+    gentle = dataclasses.asdict(gentle_task_config())
+    diff = {k for k, v in dataclasses.asdict(base.task_cfg).items() if gentle[k] != v}
+    assert diff == {"max_slide", "slide_weight"}
+    assert base.episode_frames == 60
+    env.close()
+    assert BookInsertionConfig().max_slide is None  # v0 unchanged
+    assert gentle_task_config().max_slide is None
+
+
 def test_book_scripted_policy_tight_clearance():
     """The contact-guided policy finds and fills a 3 mm-clearance gap from a noisy estimate."""
     env = BookInsertionEnv(

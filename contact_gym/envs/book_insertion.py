@@ -29,11 +29,12 @@ The dense reward is
 
 ``- dist_weight * |bottom - goal| - depth_weight * (1 - min(depth / insert_depth, 1))
 - force_weight * max(0, F - force_threshold) - limit_penalty * [F > peak_force_limit]
-+ success_bonus * success``
+- slide_weight * s + success_bonus * success``
 
 with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the top) and
 ``F`` the summed normal force of the held book's contacts (the limit term only with a
-``peak_force_limit``). Every term but the bonus is at
+``peak_force_limit``) and ``s`` how far the book's bottom slid on the row's top in the
+frame (``info["slide"]`` sums it over the episode; see ``max_slide``). Every term but the bonus is at
 most 0, so no step is worth more than finishing. (Earlier versions added ``+ depth_weight
 * min(depth / insert_depth, 1)`` instead: an agent then earned more by holding the book
 just short of the success depth than by inserting it, and PPO learnt that; on 4 s
@@ -54,6 +55,13 @@ Versions
 ``peak_force_limit`` (40 N) at every frame, not only at the end, and each frame above it
 costs ``limit_penalty`` (as much as success is worth); force above 20 N costs five times as
 much, the estimate's noise is 2 cm and episodes last 6 s (:func:`gentle_task_config`).
+``BookInsertionNoSlide-v0`` (:func:`make_no_slide`) is the gentle variant in which the book
+may slide at most ``max_slide`` (2 cm) on the row's top over the whole episode, and each
+metre it slides there costs ``slide_weight`` (:func:`no_slide_task_config`): the books of a
+real row are loose, and dragging a book across their tops pushes them over. (The row is
+still simulated fixed; the rule stands in for what the drag would do.) A sweep along the
+row, the search PPO learnt on the other variants, then fails: the gap must be read from
+where the book touches, or found by lifting the book and setting it down again.
 """
 
 from __future__ import annotations
@@ -137,6 +145,18 @@ class BookInsertionConfig:
         ``peak_force_limit`` (unused without a limit). Without it the only cost of crossing
         the limit, beyond the force term, is the success bonus lost many frames later, which
         nothing in the observation shows.
+    max_slide:
+        If set, success also requires the held book to have slid at most this far on the
+        row's top over the episode so far (``info["slide"]``), m: the horizontal path of the
+        centre of its bottom face, summed over the frames that end with the book resting on
+        the row (a contact with a row book at most ``on_top_band`` below the row's top, and
+        the bottom's centre at most ``on_top_band`` below it, i.e. not yet in the gap).
+        None: sliding on the row is free.
+    slide_weight:
+        Reward subtracted per metre slid on the row's top (see ``max_slide``), 1/m.
+    on_top_band:
+        Height band below the row's top in which the book counts as resting on the row
+        (``max_slide``), m.
     dist_weight, depth_weight, force_weight, success_bonus:
         Reward weights (per m, per unit of missing depth fraction, per N, once).
     force_threshold:
@@ -168,6 +188,9 @@ class BookInsertionConfig:
     success_max_tilt: float = 0.3
     peak_force_limit: float | None = None
     limit_penalty: float = 0.0
+    max_slide: float | None = None
+    slide_weight: float = 0.0
+    on_top_band: float = 0.005
     dist_weight: float = 10.0
     depth_weight: float = 2.0
     force_weight: float = 0.02
@@ -199,6 +222,12 @@ class BookInsertionConfig:
             raise ValueError("BookInsertionConfig.peak_force_limit must be positive or None")
         if self.limit_penalty < 0:
             raise ValueError("BookInsertionConfig.limit_penalty must be at least 0")
+        if self.max_slide is not None and self.max_slide < 0:
+            raise ValueError("BookInsertionConfig.max_slide must be at least 0 or None")
+        if self.slide_weight < 0:
+            raise ValueError("BookInsertionConfig.slide_weight must be at least 0")
+        if self.on_top_band <= 0:
+            raise ValueError("BookInsertionConfig.on_top_band must be positive")
 
 
 @dataclass
@@ -245,6 +274,8 @@ class BookInsertionEnv(FrameTaskEnv):
         self.params = self._default_params()
         self._shelf_body = -1
         self.peak_force = 0.0  # N, the largest frame-end contact force this episode
+        self.slide = 0.0  # m, how far the book's bottom slid on the row's top this episode
+        self._last_bottom: np.ndarray | None = None  # the bottom's centre at the last frame end
         super().__init__(
             env_config or default_env_config(),
             impedance_config,
@@ -410,6 +441,15 @@ class BookInsertionEnv(FrameTaskEnv):
         )
         return float(max(0.0, self.row_top - bottom[2])) if inside else 0.0
 
+    def resting_on_row(self, contacts, bottom: np.ndarray) -> bool:
+        """Whether the held book rests on the row's top: it touches a row book at most
+        ``on_top_band`` below the top and its bottom's centre is not lower than that."""
+        low = self.row_top - self.task_cfg.on_top_band
+        if bottom[2] < low or not len(contacts):
+            return False
+        on_row = np.char.startswith(contacts.partner.astype(str), ROW_BOOK_PREFIX)
+        return bool(np.any(on_row & (contacts.pos_world[:, 2] >= low)))
+
     def _task_reward(self, info: dict) -> tuple[float, bool]:
         cfg = self.task_cfg
         bottom, tilt = self.book_bottom()
@@ -417,11 +457,17 @@ class BookInsertionEnv(FrameTaskEnv):
         contacts = info["contacts"]
         force = float(np.sum(contacts.force_normal)) if len(contacts) else 0.0
         self.peak_force = max(self.peak_force, force)
+        slid = 0.0
+        if self._last_bottom is not None and self.resting_on_row(contacts, bottom):
+            slid = float(np.linalg.norm(bottom[:2] - self._last_bottom[:2]))
+        self._last_bottom = bottom.copy()
+        self.slide += slid
         success = bool(
             depth >= cfg.insert_depth
             and force <= cfg.success_max_force
             and tilt <= cfg.success_max_tilt
             and (cfg.peak_force_limit is None or self.peak_force <= cfg.peak_force_limit)
+            and (cfg.max_slide is None or self.slide <= cfg.max_slide)
         )
         dist = float(np.linalg.norm(bottom - self.goal_point()))
         over_limit = cfg.peak_force_limit is not None and force > cfg.peak_force_limit
@@ -430,6 +476,7 @@ class BookInsertionEnv(FrameTaskEnv):
             - cfg.depth_weight * (1.0 - min(depth / cfg.insert_depth, 1.0))
             - cfg.force_weight * max(0.0, force - cfg.force_threshold)
             - cfg.limit_penalty * float(over_limit)
+            - cfg.slide_weight * slid
             + cfg.success_bonus * float(success)
         )
         info.update(
@@ -443,11 +490,12 @@ class BookInsertionEnv(FrameTaskEnv):
             book_tilt=tilt,
             contact_force=force,
             peak_force=self.peak_force,
+            slide=self.slide,
         )
         return float(reward), success
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self.peak_force = 0.0
+        self.peak_force, self.slide, self._last_bottom = 0.0, 0.0, None
         obs, info = super().reset(seed=seed, options=options)
         self._task_reward(info)  # the task keys of info on reset too
         return obs, info
@@ -495,6 +543,38 @@ def make_gentle(
     :func:`gentle_env_config` unless other configs are given; ``kwargs`` as for the env."""
     return BookInsertionEnv(
         task_config=task_config or gentle_task_config(),
+        env_config=env_config or gentle_env_config(),
+        **kwargs,
+    )
+
+
+# ---------------------------------------------------------------------- BookInsertionNoSlide-v0
+def no_slide_task_config(**overrides) -> BookInsertionConfig:
+    """Task parameters of BookInsertionNoSlide-v0: :func:`gentle_task_config`, and the book
+    may slide at most 2 cm on the row's top in an episode (``max_slide``), each metre there
+    costing 250 (``slide_weight``: the whole 2 cm half the success bonus).
+
+    On the gentle variant a sweep along the row's top finds the gap without knowing where
+    the book touches; here it fails. Measured with the scripted policy over seeds 0-29
+    (2 cm allowance, before the variant existed): reading the gap from the first touch, the
+    book slid 0-1.4 cm on the row in the episodes it succeeded in (2.9 cm in one); sweeping,
+    2.3-4.3 cm in 8 of its 21 successes. ``overrides``: other field values.
+    """
+    values = {"max_slide": 0.02, "slide_weight": 250.0}
+    values.update(overrides)
+    return gentle_task_config(**values)
+
+
+def make_no_slide(
+    task_config: BookInsertionConfig | None = None,
+    env_config: EnvConfig | None = None,
+    **kwargs,
+) -> BookInsertionEnv:
+    """``BookInsertionNoSlide-v0``: :class:`BookInsertionEnv` with :func:`no_slide_task_config`
+    and :func:`gentle_env_config` (6 s) unless other configs are given; ``kwargs`` as for the
+    env."""
+    return BookInsertionEnv(
+        task_config=task_config or no_slide_task_config(),
         env_config=env_config or gentle_env_config(),
         **kwargs,
     )
