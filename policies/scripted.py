@@ -9,8 +9,8 @@ frame. Where the contact points come from is a plug-in (a callable ``contact_fn(
 * any perception model can be adapted the same way, e.g. a predicted contact heatmap
   back-projected with the depth image (:func:`contacts_from_heatmap`).
 
-Run ``python -m policies.scripted --task book --seeds 20`` (``book-gentle``, ``push``,
-``poke``) to measure success rates; ``--contact none`` runs a policy blind.
+Run ``python -m policies.scripted --task book --seeds 20`` (``book-gentle``,
+``book-no-slide``, ``push``, ``poke``) to measure success rates; ``--contact none`` runs a policy blind.
 """
 
 from __future__ import annotations
@@ -629,6 +629,8 @@ class ToolPokePolicy(_TargetPolicy):
 #: The scripted baseline of each task env id (each has ``for_env(env, contact_fn=...)``).
 SCRIPTED_POLICIES: dict[str, type] = {
     "BookInsertion-v0": BookInsertionPolicy,
+    "BookInsertionGentle-v0": BookInsertionPolicy,
+    "BookInsertionNoSlide-v0": BookInsertionPolicy,
     "ToolPush-v0": ToolPushPolicy,
     "ToolPoke-v0": ToolPokePolicy,
 }

@@ -324,7 +324,7 @@ def test_book_no_slide_variant_is_registered():
     env = gym.make("BookInsertionNoSlide-v0", **SMALL)
     base = env.unwrapped
     assert base.task_cfg == no_slide_task_config()
-    assert base.task_cfg.max_slide == 0.02 and base.task_cfg.slide_weight == 250.0
+    assert base.task_cfg.max_slide == 0.02 and base.task_cfg.slide_weight == 500.0
     gentle = dataclasses.asdict(gentle_task_config())
     diff = {k for k, v in dataclasses.asdict(base.task_cfg).items() if gentle[k] != v}
     assert diff == {"max_slide", "slide_weight"}
@@ -332,6 +332,25 @@ def test_book_no_slide_variant_is_registered():
     env.close()
     assert BookInsertionConfig().max_slide is None  # v0 unchanged
     assert gentle_task_config().max_slide is None
+
+
+def test_book_no_slide_passes_reading_the_gap_and_fails_the_sweep():
+    """On BookInsertionNoSlide-v0 the scripted policy that reads the gap from its first
+    touch succeeds, the same policy sweeping along the row inserts the book but slid too far
+    on the way (seed 1; over seeds 0-99: 90 vs 43 successes, README)."""
+    from contact_gym.envs.book_insertion import make_no_slide
+
+    env = make_no_slide(**SMALL)
+    limit = env.task_cfg.max_slide
+    results = {}
+    for read in (True, False):
+        policy = BookInsertionPolicy.for_env(env, config=BookPolicyConfig(read_edge=read))
+        results[read] = run_episode(env, policy, 1)
+    env.close()
+    read, sweep = results[True]["info"], results[False]["info"]
+    assert results[True]["success"] and read["slide"] <= limit
+    assert not results[False]["success"] and sweep["slide"] > limit
+    assert sweep["insertion_depth"] >= env.task_cfg.insert_depth  # found the gap all the same
 
 
 def test_book_scripted_policy_tight_clearance():
