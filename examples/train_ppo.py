@@ -29,7 +29,7 @@ import gymnasium as gym
 import imageio.v2 as imageio
 import numpy as np
 import torch
-from gymnasium.wrappers import RescaleAction
+from gymnasium.wrappers import FrameStackObservation, RescaleAction
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
@@ -60,6 +60,7 @@ def make_env(
     heatmap_crop: tuple[int, int] | None = None,
     model_weights: str | None = None,
     observe_target: bool = False,
+    frame_stack: int = 1,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -67,7 +68,13 @@ def make_env(
     None: the wrapper's default (90x110). ``model_weights``: the checkpoint of
     ``contact="model"`` (None: the shipped weights). ``observe_target``: add
     ``obs["target_offset"]``, the impedance target's lead over the EE (m, world frame).
+    ``frame_stack``: give the agent the last this many frames of every key, oldest first
+    (gymnasium's ``FrameStackObservation``, the first frame repeated at the start): the
+    policy has no other memory, and a contact seen before the book was lifted is gone
+    from the current frame.
     """
+    if frame_stack < 1:
+        raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
     keys = ("proprio", "ee_pixel", "target_offset") if observe_target else ("proprio", "ee_pixel")
     kwargs = {"obs_keys": keys}
     if image_size is not None:
@@ -86,6 +93,8 @@ def make_env(
         )
     elif contact == "ground_truth":
         env = Im2ContactObservation(env, source="ground_truth", **crop)
+    if frame_stack > 1:
+        env = FrameStackObservation(env, frame_stack, padding_type="reset")
     return env
 
 
@@ -105,6 +114,7 @@ def env_from_args(args):
         args.heatmap_crop,
         args.model_weights,
         args.observe_target,
+        args.frame_stack,
     )
 
 
@@ -234,6 +244,13 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             "(eval.json); evaluate it without the flag"
         )
     args.observe_target = trained_target
+    trained_stack = int(trained.get("frame_stack", 1))
+    if args.frame_stack is not None and args.frame_stack != trained_stack:
+        raise ValueError(
+            f"--frame-stack {args.frame_stack}: the agent in {out} was trained on "
+            f"{trained_stack} stacked frames (eval.json); evaluate it with that"
+        )
+    args.frame_stack = trained_stack
     for key in ("task", "seed", "contact"):
         if getattr(args, key) is None:
             setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))
@@ -291,7 +308,15 @@ def evaluate_saved(args, out: Path) -> dict:
     mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
     result["successes_mean_action"] = mean_action["successes"]
-    keep = ("timesteps", "n_envs", "train_seconds", "image_size", "heatmap_crop", "observe_target")
+    keep = (
+        "timesteps",
+        "n_envs",
+        "train_seconds",
+        "image_size",
+        "heatmap_crop",
+        "observe_target",
+        "frame_stack",
+    )
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
         task=args.task,
@@ -369,6 +394,14 @@ def main(argv: list[str] | None = None) -> dict:
         "the spring stretch that sets the force of the next touch; with --eval-only, taken "
         "from the training",
     )
+    parser.add_argument(
+        "--frame-stack",
+        type=int,
+        default=None,
+        metavar="N",
+        help="give the agent the last N frames of every observation key (default 1: only "
+        "the current one; the policy has no other memory); with --eval-only, the training's",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -378,6 +411,8 @@ def main(argv: list[str] | None = None) -> dict:
         "eval_<source>.json",
     )
     args = parser.parse_args(argv)
+    if args.frame_stack is not None and args.frame_stack < 1:
+        parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
     if args.model_weights is not None:
         # --eval-only may take --contact model from the training (checked there).
         if args.contact not in ("model", None) or (args.contact is None and not args.eval_only):
@@ -401,6 +436,7 @@ def main(argv: list[str] | None = None) -> dict:
         return evaluate_saved(args, out)
     vars(args).update(named)
     args.image_size = default_image_size(args)
+    args.frame_stack = 1 if args.frame_stack is None else args.frame_stack
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
@@ -454,6 +490,7 @@ def main(argv: list[str] | None = None) -> dict:
         image_size=list(args.image_size),
         heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
         observe_target=args.observe_target,
+        frame_stack=args.frame_stack,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

@@ -21,11 +21,14 @@ DEFAULT_EXCLUDE = ("depth", "rgb", "held_mask")
 #: A 2-D entry is treated as an image when both sides are at least this long (so that a
 #: (K, 6) table of contact points goes to the MLP, a 45 x 55 heatmap to the CNN).
 MIN_MAP_SIDE = 8
+#: A 3-D entry (C, H, W) is a multi-channel image when C is at most this: e.g. a heatmap
+#: of the last C frames (``FrameStackObservation``).
+MAX_MAP_CHANNELS = 16
 
 
 def _is_map(space: gym.spaces.Box) -> bool:
     shape = space.shape
-    if len(shape) == 3 and shape[0] <= 4:
+    if len(shape) == 3 and shape[0] <= MAX_MAP_CHANNELS:
         shape = shape[1:]
     return len(shape) == 2 and min(shape) >= MIN_MAP_SIDE
 

@@ -7,7 +7,9 @@ import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
+from stable_baselines3 import PPO
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
@@ -53,6 +55,35 @@ def test_observe_target_is_recorded_and_kept_by_eval_only(tmp_path):
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
     assert again["observe_target"] is True
     assert again["successes_mean_action"] == trained["successes_mean_action"]
+
+
+def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
+    """``--frame-stack 3``: every key holds the last 3 frames (the heatmap as 3 CNN
+    channels); eval.json records it, ``--eval-only`` takes it and refuses another."""
+    env = train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), frame_stack=3)
+    assert env.observation_space["contact_heatmap"].shape[0] == 3
+    assert env.observation_space["proprio"].shape[0] == 3
+    obs, _ = env.reset(seed=0)
+    assert np.array_equal(obs["proprio"][0], obs["proprio"][2])  # the first frame repeated
+    first = obs["proprio"][2].copy()
+    obs, *_ = env.step(np.ones(3, np.float32))
+    assert np.array_equal(obs["proprio"][1], first) and not np.array_equal(obs["proprio"][2], first)
+    env.close()
+    out = ["--out", str(tmp_path)]
+    trained = train_ppo.main(
+        ["--frame-stack", "3", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1"]
+        + ["--no-video", *out]
+    )
+    assert trained["frame_stack"] == 3
+    model = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert model.policy.features_extractor.cnns["contact_heatmap"][0].in_channels == 3
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["frame_stack"] == 3
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    with pytest.raises(ValueError, match="trained on 3 stacked frames"):
+        train_ppo.main(["--eval-only", "--frame-stack", "1", "--no-video", *out])
+    with pytest.raises(ValueError, match="frame_stack must be at least 1"):
+        train_ppo.make_env("BookInsertion-v0", "none", (120, 160), frame_stack=0)
 
 
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):

@@ -324,7 +324,7 @@ def test_book_no_slide_variant_is_registered():
     env = gym.make("BookInsertionNoSlide-v0", **SMALL)
     base = env.unwrapped
     assert base.task_cfg == no_slide_task_config()
-    assert base.task_cfg.max_slide == 0.02 and base.task_cfg.slide_weight == 500.0
+    assert base.task_cfg.max_slide == 0.02 and base.task_cfg.slide_weight == 250.0
     gentle = dataclasses.asdict(gentle_task_config())
     diff = {k for k, v in dataclasses.asdict(base.task_cfg).items() if gentle[k] != v}
     assert diff == {"max_slide", "slide_weight"}

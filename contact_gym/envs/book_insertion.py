@@ -552,19 +552,21 @@ def make_gentle(
 def no_slide_task_config(**overrides) -> BookInsertionConfig:
     """Task parameters of BookInsertionNoSlide-v0: :func:`gentle_task_config`, and the book
     may slide at most 2 cm on the row's top in an episode (``max_slide``), each metre there
-    costing 500 (``slide_weight``: the whole 2 cm as much as success is worth, as
-    ``limit_penalty`` charges a frame over the force limit).
+    costing 250 (``slide_weight``: the whole 2 cm half the success bonus).
 
     On the gentle variant a sweep along the row's top finds the gap without knowing where
     the book touches; here it fails. The scripted policy over seeds 0-99: reading the gap
     from the first touch it succeeds in 90 (the book slid at most 1.6 cm on the row, median
     0.4 cm), sweeping in 43 (it succeeded in 78 on the gentle variant; 35 of the 57 failures
-    slid 2.2-5.1 cm), blind in 43. With half the charge (250 per metre) a PPO agent with
-    ground-truth contacts (160,000 steps, seed 0) slid more than 2 cm in 24 of 40 held-out
-    episodes, 22 of them after it had found the gap (18 slid 2.3-4.8 cm).
+    slid 2.2-5.1 cm), blind in 43. A PPO agent with ground-truth contacts and
+    without frame history (160,000 steps, seed 0) slid more than 2 cm in 24 of 40 held-out
+    episodes, 22 of them after it had found the gap (18 slid 2.3-4.8 cm): once the book is
+    lifted, the contact that showed the gap is gone from its observation. Twice the charge
+    (500 per metre, the whole 2 cm worth the success bonus) stalled that agent at a rollout
+    success rate of 0 for 63,000 steps while ``none`` rose to 0.3 by 100,000 (stopped).
     ``overrides``: other field values.
     """
-    values = {"max_slide": 0.02, "slide_weight": 500.0}
+    values = {"max_slide": 0.02, "slide_weight": 250.0}
     values.update(overrides)
     return gentle_task_config(**values)
 
