@@ -40,6 +40,8 @@ from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
 
+#: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
+MAP_KEYS = ("contact_heatmap",)
 #: Seeds at and above this are never used for training.
 EVAL_SEED_BASE = 1_000_000
 #: Values of the options left out when training. ``--eval-only`` takes those left out from
@@ -459,6 +461,10 @@ def main(argv: list[str] | None = None) -> dict:
         policy_kwargs={
             "log_std_init": -0.5,
             "features_extractor_class": ContactFeaturesExtractor,
+            # Named, not judged from shapes: 8+ stacked frames of a vector look like a map.
+            "features_extractor_kwargs": {
+                "map_keys": tuple(k for k in MAP_KEYS if k in venv.observation_space.spaces)
+            },
             "net_arch": {"pi": [128, 128], "vf": [128, 128]},
         },
         tensorboard_log=str(out / "tb"),

@@ -48,6 +48,11 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
         Size of the vector branch output.
     exclude:
         Keys to ignore.
+    map_keys:
+        The keys that go to the CNN, each (H, W) or (C, H, W); every other key goes to the
+        MLP. None: judged from the shapes (2-D with both sides at least ``MIN_MAP_SIDE``, or
+        such a map with up to ``MAX_MAP_CHANNELS`` leading channels). Name them when frames
+        are stacked: 8 or more stacked frames of a vector look like an image by shape.
     """
 
     def __init__(
@@ -57,14 +62,29 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
         cnn_features: int = 64,
         mlp_features: int = 128,
         exclude: tuple[str, ...] = DEFAULT_EXCLUDE,
+        map_keys: tuple[str, ...] | None = None,
     ):
+        named = None if map_keys is None else tuple(map_keys)
+        if named is not None:
+            for key in named:
+                if key not in observation_space.spaces or key in exclude:
+                    raise ValueError(
+                        f"map_keys: {key!r} is not a used observation key "
+                        f"(keys: {sorted(observation_space.spaces)}, excluded: {exclude})"
+                    )
+                if len(observation_space[key].shape) not in (2, 3):
+                    raise ValueError(
+                        f"map_keys: {key!r} has shape {observation_space[key].shape}, "
+                        "expected (H, W) or (C, H, W)"
+                    )
         map_keys, vec_keys = [], []
         for key, space in observation_space.spaces.items():
             if key in exclude:
                 continue
             if not isinstance(space, gym.spaces.Box):
                 raise TypeError(f"observation {key!r} is {type(space).__name__}, expected Box")
-            (map_keys if _is_map(space) else vec_keys).append(key)
+            is_map = _is_map(space) if named is None else key in named
+            (map_keys if is_map else vec_keys).append(key)
         if not map_keys and not vec_keys:
             raise ValueError("no usable observation keys for ContactFeaturesExtractor")
         features_dim = cnn_features * len(map_keys) + (mlp_features if vec_keys else 0)

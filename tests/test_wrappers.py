@@ -132,6 +132,40 @@ def test_vector_env_and_sb3_ppo_with_extractor():
     vec.close()
 
 
+def test_extractor_takes_stacked_frames_as_channels():
+    """A (C, H, W) entry of up to MAX_MAP_CHANNELS frames goes to the CNN as C channels; a
+    stacked (C, K, 6) points table and (C, D) vectors go to the MLP."""
+    import torch
+
+    from policies.extractors import MAX_MAP_CHANNELS, ContactFeaturesExtractor
+
+    def space(frames):
+        return gym.spaces.Dict(
+            {
+                "contact_heatmap": gym.spaces.Box(0, 1, (frames, 45, 55), np.float32),
+                "contact_points": gym.spaces.Box(-1, 1, (frames, 5, 6), np.float32),
+                "proprio": gym.spaces.Box(-1, 1, (frames, 21), np.float32),
+            }
+        )
+
+    # By shape alone 8 stacked proprio vectors, (8, 21), pass for an image: name the maps.
+    assert ContactFeaturesExtractor(space(8)).map_keys == ["contact_heatmap", "proprio"]
+    ex = ContactFeaturesExtractor(space(8), map_keys=("contact_heatmap",))
+    assert ex.map_keys == ["contact_heatmap"]
+    assert ex.cnns["contact_heatmap"][0].in_channels == 8
+    assert ex.mlp[0].in_features == 8 * (5 * 6 + 21)
+    sample = {k: torch.as_tensor(v.sample()[None]) for k, v in space(8).spaces.items()}
+    assert ex(sample).shape == (1, ex.features_dim)
+    assert ContactFeaturesExtractor(space(4)).map_keys == ["contact_heatmap"]
+    too_many = ContactFeaturesExtractor(space(MAX_MAP_CHANNELS + 1))
+    assert "contact_heatmap" not in too_many.map_keys  # by shape no longer an image
+    with pytest.raises(ValueError, match="'depth' is not a used observation key"):
+        ContactFeaturesExtractor(space(1), map_keys=("depth",))
+    with pytest.raises(ValueError, match="expected \\(H, W\\) or \\(C, H, W\\)"):
+        flat = gym.spaces.Dict({"task": gym.spaces.Box(-1, 1, (4,), np.float32)})
+        ContactFeaturesExtractor(flat, map_keys=("task",))
+
+
 class _OnePeak:
     """A stand-in predictor whose map has one weak peak, as a calibrated network's are."""
 
