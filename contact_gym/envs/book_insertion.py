@@ -579,8 +579,4 @@ def make_no_slide(
     """``BookInsertionNoSlide-v0``: :class:`BookInsertionEnv` with :func:`no_slide_task_config`
     and :func:`gentle_env_config` (6 s) unless other configs are given; ``kwargs`` as for the
     env."""
-    return BookInsertionEnv(
-        task_config=task_config or no_slide_task_config(),
-        env_config=env_config or gentle_env_config(),
-        **kwargs,
-    )
+    return make_gentle(task_config or no_slide_task_config(), env_config, **kwargs)
