@@ -563,8 +563,10 @@ def no_slide_task_config(**overrides) -> BookInsertionConfig:
     episodes, 22 of them after it had found the gap (18 slid 2.3-4.8 cm): once the book is
     lifted, the contact that showed the gap is gone from its observation. Twice the charge
     (500 per metre, the whole 2 cm worth the success bonus) stalled that agent at a rollout
-    success rate of 0 for 63,000 steps while ``none`` rose to 0.3 by 100,000 (stopped).
-    ``overrides``: other field values.
+    success rate of 0 for 63,000 steps while ``none`` rose to 0.3 by 100,000 (stopped);
+    at 250 per metre one of two seeds stalled the same way. Without the charge (0 per metre)
+    ground truth led ``none`` by 10.5 points over two seeds (37% vs 26.5%, README), at 250
+    it trailed; 250 stays as the first measured setting. ``overrides``: other field values.
     """
     values = {"max_slide": 0.02, "slide_weight": 250.0}
     values.update(overrides)
