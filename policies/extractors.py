@@ -33,6 +33,24 @@ def _is_map(space: gym.spaces.Box) -> bool:
     return len(shape) == 2 and min(shape) >= MIN_MAP_SIDE
 
 
+def _check_map_keys(
+    observation_space: gym.spaces.Dict, map_keys: tuple[str, ...], exclude: tuple[str, ...]
+) -> None:
+    """Raise ``ValueError`` naming a key of ``map_keys`` that is absent, excluded, or not
+    shaped (H, W) or (C, H, W)."""
+    for key in map_keys:
+        if key not in observation_space.spaces or key in exclude:
+            raise ValueError(
+                f"map_keys: {key!r} is not a used observation key "
+                f"(keys: {sorted(observation_space.spaces)}, excluded: {exclude})"
+            )
+        if len(observation_space[key].shape) not in (2, 3):
+            raise ValueError(
+                f"map_keys: {key!r} has shape {observation_space[key].shape}, "
+                "expected (H, W) or (C, H, W)"
+            )
+
+
 class ContactFeaturesExtractor(BaseFeaturesExtractor):
     """Small CNN on heatmaps + MLP on vectors.
 
@@ -64,35 +82,24 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
         exclude: tuple[str, ...] = DEFAULT_EXCLUDE,
         map_keys: tuple[str, ...] | None = None,
     ):
-        named = None if map_keys is None else tuple(map_keys)
-        if named is not None:
-            for key in named:
-                if key not in observation_space.spaces or key in exclude:
-                    raise ValueError(
-                        f"map_keys: {key!r} is not a used observation key "
-                        f"(keys: {sorted(observation_space.spaces)}, excluded: {exclude})"
-                    )
-                if len(observation_space[key].shape) not in (2, 3):
-                    raise ValueError(
-                        f"map_keys: {key!r} has shape {observation_space[key].shape}, "
-                        "expected (H, W) or (C, H, W)"
-                    )
-        map_keys, vec_keys = [], []
+        if map_keys is not None:
+            _check_map_keys(observation_space, map_keys, exclude)
+        maps, vec_keys = [], []
         for key, space in observation_space.spaces.items():
             if key in exclude:
                 continue
             if not isinstance(space, gym.spaces.Box):
                 raise TypeError(f"observation {key!r} is {type(space).__name__}, expected Box")
-            is_map = _is_map(space) if named is None else key in named
-            (map_keys if is_map else vec_keys).append(key)
-        if not map_keys and not vec_keys:
+            is_map = _is_map(space) if map_keys is None else key in map_keys
+            (maps if is_map else vec_keys).append(key)
+        if not maps and not vec_keys:
             raise ValueError("no usable observation keys for ContactFeaturesExtractor")
-        features_dim = cnn_features * len(map_keys) + (mlp_features if vec_keys else 0)
+        features_dim = cnn_features * len(maps) + (mlp_features if vec_keys else 0)
         super().__init__(observation_space, features_dim=features_dim)
-        self.map_keys, self.vec_keys = map_keys, vec_keys
+        self.map_keys, self.vec_keys = maps, vec_keys
 
         self.cnns = nn.ModuleDict()
-        for key in map_keys:
+        for key in maps:
             shape = observation_space[key].shape
             in_ch = 1 if len(shape) == 2 else shape[0]
             c1, c2, c3 = cnn_channels
