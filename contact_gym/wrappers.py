@@ -14,6 +14,10 @@ the shipped weights by default); ``source="ground_truth"`` uses the env's own co
 (``info["contact_heatmap"]`` and ``info["contacts"]``), so both are interchangeable.
 ``info["contact_metrics"]`` reports online precision/recall of the points against the
 ground truth (the paper's matching: Hungarian, matches under 15 px).
+
+:class:`ContactMemory` (on top of it) keeps the contact points of the latest frame that had
+any, so that a policy without memory still knows where the held object last touched after
+it has been lifted off.
 """
 
 from __future__ import annotations
@@ -245,3 +249,65 @@ class Im2ContactObservation(gym.ObservationWrapper):
                 "recall": tp / (tp + fn) if tp + fn else 1.0,
             }
         }
+
+
+class ContactMemory(gym.ObservationWrapper):
+    """Remember the contact points of the latest frame that had any.
+
+    A feed-forward policy sees only the current frame: once the held object is lifted off
+    what it touched, the contact that showed where it was is gone from its observation.
+    This wrapper adds
+
+    * ``obs["contact_memory"]``: ``obs["contact_points"]`` (the same (K, 6) rows: normalized
+      pixel, score, 3D point in the world frame, m) of the latest frame in the episode with
+      at least one point of positive score; zeros before the first contact;
+    * ``obs["contact_memory_age"]``: (1,) seconds since that frame (0 while in contact),
+      capped at ``max_age``; ``max_age`` before the first contact.
+
+    Parameters
+    ----------
+    env:
+        An env whose Dict observation has ``contact_points``, e.g. an
+        :class:`Im2ContactObservation`.
+    max_age:
+        Cap of ``contact_memory_age``, s; default 2 s (20 frames at 10 Hz), beyond which an
+        older touch is not told apart.
+    """
+
+    def __init__(self, env: gym.Env, max_age: float = 2.0):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "contact_points" not in space.spaces:
+            raise TypeError(
+                "ContactMemory needs a Dict observation with 'contact_points' (wrap the env "
+                "in Im2ContactObservation first)"
+            )
+        if not max_age > 0:
+            raise ValueError(f"max_age must be positive (s), got {max_age}")
+        self.max_age = float(max_age)
+        self.frame_dt = 1.0 / float(env.unwrapped.cfg.frame_hz)
+        points = space["contact_points"]
+        entries = dict(space.spaces)
+        entries["contact_memory"] = spaces.Box(points.low, points.high, points.shape, np.float32)
+        entries["contact_memory_age"] = spaces.Box(0.0, self.max_age, (1,), np.float32)
+        self.observation_space = spaces.Dict(entries)
+        self._memory = np.zeros(points.shape, dtype=np.float32)
+        self._age = self.max_age
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._memory = np.zeros_like(self._memory)
+        self._age = self.max_age
+        return super().reset(seed=seed, options=options)
+
+    def observation(self, observation: dict) -> dict:
+        points = observation["contact_points"]
+        if (points[:, 2] > 0).any():
+            self._memory = points.astype(np.float32, copy=True)
+            self._age = 0.0
+        else:
+            # Before the first contact the age stays at the cap: nothing was seen.
+            self._age = min(self._age + self.frame_dt, self.max_age)
+        out = dict(observation)
+        out["contact_memory"] = self._memory.copy()
+        out["contact_memory_age"] = np.array([self._age], dtype=np.float32)
+        return out

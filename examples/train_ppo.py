@@ -35,7 +35,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import contact_gym  # noqa: F401  (registers the envs)
-from contact_gym.wrappers import Im2ContactObservation
+from contact_gym.wrappers import ContactMemory, Im2ContactObservation
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
@@ -63,6 +63,7 @@ def make_env(
     model_weights: str | None = None,
     observe_target: bool = False,
     frame_stack: int = 1,
+    contact_memory: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -73,10 +74,14 @@ def make_env(
     ``frame_stack``: give the agent the last this many frames of every key, oldest first
     (gymnasium's ``FrameStackObservation``, the first frame repeated at the start): the
     policy has no other memory, and a contact seen before the book was lifted is gone
-    from the current frame.
+    from the current frame. ``contact_memory``: add the contact points of the latest frame
+    that had any and their age (:class:`~contact_gym.wrappers.ContactMemory`); needs
+    contact observations.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
+    if contact_memory and contact == "none":
+        raise ValueError("contact_memory needs contact observations: contact='none' has none")
     keys = ("proprio", "ee_pixel", "target_offset") if observe_target else ("proprio", "ee_pixel")
     kwargs = {"obs_keys": keys}
     if image_size is not None:
@@ -95,6 +100,8 @@ def make_env(
         )
     elif contact == "ground_truth":
         env = Im2ContactObservation(env, source="ground_truth", **crop)
+    if contact_memory:
+        env = ContactMemory(env)
     if frame_stack > 1:
         env = FrameStackObservation(env, frame_stack, padding_type="reset")
     return env
@@ -117,6 +124,7 @@ def env_from_args(args):
         args.model_weights,
         args.observe_target,
         args.frame_stack,
+        args.contact_memory,
     )
 
 
@@ -253,6 +261,13 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             f"{trained_stack} stacked frames (eval.json); evaluate it with that"
         )
     args.frame_stack = trained_stack
+    trained_memory = bool(trained.get("contact_memory", False))
+    if args.contact_memory and not trained_memory:
+        raise ValueError(
+            f"--contact-memory: the agent in {out} was trained without obs['contact_memory'] "
+            "(eval.json); evaluate it without the flag"
+        )
+    args.contact_memory = trained_memory
     for key in ("task", "seed", "contact"):
         if getattr(args, key) is None:
             setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))
@@ -318,6 +333,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "heatmap_crop",
         "observe_target",
         "frame_stack",
+        "contact_memory",
     )
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
@@ -404,6 +420,14 @@ def main(argv: list[str] | None = None) -> dict:
         help="give the agent the last N frames of every observation key (default 1: only "
         "the current one; the policy has no other memory); with --eval-only, the training's",
     )
+    parser.add_argument(
+        "--contact-memory",
+        action="store_true",
+        help="add obs['contact_memory'] and obs['contact_memory_age']: the contact points of "
+        "the latest frame that had any, and how long ago (s), so the policy still knows "
+        "where the book touched once it is lifted; needs --contact ground_truth or model; "
+        "with --eval-only, taken from the training",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -415,6 +439,10 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.frame_stack is not None and args.frame_stack < 1:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
+    if args.contact_memory and args.contact == "none":
+        parser.error(
+            "--contact-memory needs contact observations (--contact ground_truth or model)"
+        )
     if args.model_weights is not None:
         # --eval-only may take --contact model from the training (checked there).
         if args.contact not in ("model", None) or (args.contact is None and not args.eval_only):
@@ -497,6 +525,7 @@ def main(argv: list[str] | None = None) -> dict:
         heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
         observe_target=args.observe_target,
         frame_stack=args.frame_stack,
+        contact_memory=args.contact_memory,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )
