@@ -86,6 +86,31 @@ def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
         train_ppo.make_env("BookInsertion-v0", "none", (120, 160), frame_stack=0)
 
 
+def test_contact_memory_is_recorded_kept_by_eval_only_and_needs_contacts(tmp_path):
+    env = train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), contact_memory=True)
+    assert env.observation_space["contact_memory"].shape == (5, 6)
+    env.close()
+    with pytest.raises(ValueError, match="contact_memory needs contact observations"):
+        train_ppo.make_env("BookInsertion-v0", "none", (120, 160), contact_memory=True)
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--contact", "none", "--contact-memory", "--out", str(tmp_path / "x")])
+    out = ["--out", str(tmp_path)]
+    trained = train_ppo.main(
+        ["--contact-memory", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1"]
+        + ["--no-video", *out]
+    )
+    assert trained["contact_memory"] is True
+    model = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert "contact_memory" in model.policy.features_extractor.vec_keys
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["contact_memory"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    record = json.loads((tmp_path / "eval.json").read_text())
+    (tmp_path / "eval.json").write_text(json.dumps({**record, "contact_memory": False}))
+    with pytest.raises(ValueError, match="trained without obs\\['contact_memory'\\]"):
+        train_ppo.main(["--eval-only", "--contact-memory", "--no-video", *out])
+
+
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
     out = ["--out", str(tmp_path)]
     train_ppo.main(

@@ -10,7 +10,8 @@ from gymnasium.utils.env_checker import check_env
 
 import contact_gym  # noqa: F401
 from contact_gym.envs import ContactPandaEnv, EnvConfig
-from contact_gym.wrappers import Im2ContactObservation, crop_top_left
+from contact_gym.envs.book_insertion import BookInsertionEnv
+from contact_gym.wrappers import ContactMemory, Im2ContactObservation, crop_top_left
 from policies.exploration import OUExplorationPolicy
 
 SMALL = {"width": 160, "height": 120}
@@ -69,6 +70,42 @@ def test_wrapper_rejects_bad_arguments():
         Im2ContactObservation(env, crop_size=(130, 50))
     with pytest.raises(ValueError, match="crop_size"):
         Im2ContactObservation(env, crop_size=(0, 50))
+    env.close()
+
+
+def test_contact_memory_keeps_the_latest_touch_after_lift_off():
+    """Down onto the row, then up: the memory holds the last frame's points that had any,
+    its age counts 0.1 s a frame from lift-off up to the cap, and reset forgets it."""
+    env = ContactMemory(Im2ContactObservation(BookInsertionEnv(**SMALL)), max_age=0.5)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert not obs["contact_memory"].any() and obs["contact_memory_age"][0] == 0.5
+    last_touch, ages = None, []
+    for t in range(30):
+        down = t < 12
+        obs, *_ = env.step(np.array([0.0, 0.0, -0.02 if down else 0.02], np.float32))
+        assert env.observation_space.contains(obs)
+        if (obs["contact_points"][:, 2] > 0).any():
+            last_touch = obs["contact_points"].copy()
+            assert obs["contact_memory_age"][0] == 0.0
+        elif last_touch is not None:
+            ages.append(float(obs["contact_memory_age"][0]))
+        if last_touch is not None:
+            np.testing.assert_array_equal(obs["contact_memory"], last_touch)
+    assert last_touch is not None, "the book never touched the row"
+    assert ages[:6] == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5, 0.5])
+    assert not obs["contact_points"].any() and obs["contact_memory"][:, 2].max() == 1.0
+    obs, _ = env.reset(seed=1)
+    assert not obs["contact_memory"].any() and obs["contact_memory_age"][0] == 0.5
+    env.close()
+
+
+def test_contact_memory_rejects_bad_arguments():
+    env = ContactPandaEnv(**SMALL)
+    with pytest.raises(TypeError, match="contact_points"):
+        ContactMemory(env)
+    with pytest.raises(ValueError, match="max_age"):
+        ContactMemory(Im2ContactObservation(env), max_age=0.0)
     env.close()
 
 
