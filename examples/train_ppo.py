@@ -15,6 +15,8 @@ episode with the contact heatmap over the camera image) and TensorBoard logs to 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import json
 import os
 import time
@@ -54,6 +56,52 @@ TRAINING_DEFAULTS = {
 }
 
 
+def parse_task_config(items: list[str] | None) -> dict[str, str]:
+    """``["slide_weight=0", ...]`` (``--task-config``) as ``{"slide_weight": "0", ...}``."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise ValueError(f"--task-config {item!r}: expected FIELD=VALUE, e.g. slide_weight=0")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def with_overrides(config, overrides: dict[str, str]):
+    """A copy of a task config dataclass with fields set from strings (``--task-config``).
+
+    Values are Python literals (``0.02``, ``None``, ``True``, ``(0.2, 0.03, 0.15)``); a value
+    whose type differs from the field's current one (other than an int for a float, a list
+    for a tuple) raises ``ValueError``, as does an unknown field, naming the valid ones.
+    """
+    names = {f.name for f in dataclasses.fields(config)}
+    values = {}
+    for key, text in overrides.items():
+        if key not in names:
+            raise ValueError(
+                f"--task-config {key}: {type(config).__name__} has no such field; "
+                f"fields: {', '.join(sorted(names))}"
+            )
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            raise ValueError(
+                f"--task-config {key}={text}: not a Python literal (a number, None, True, a tuple)"
+            ) from None
+        current = getattr(config, key)
+        if isinstance(value, list):
+            value = tuple(value)
+        if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if current is not None and value is not None and type(value) is not type(current):
+            raise ValueError(
+                f"--task-config {key}={text}: {type(config).__name__}.{key} is a "
+                f"{type(current).__name__} ({current!r}), got a {type(value).__name__}"
+            )
+        values[key] = value
+    return dataclasses.replace(config, **values)
+
+
 def make_env(
     task: str,
     contact: str,
@@ -64,6 +112,7 @@ def make_env(
     observe_target: bool = False,
     frame_stack: int = 1,
     contact_memory: bool = False,
+    task_config: dict[str, str] | None = None,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -76,7 +125,8 @@ def make_env(
     policy has no other memory, and a contact seen before the book was lifted is gone
     from the current frame. ``contact_memory``: add the contact points of the latest frame
     that had any and their age (:class:`~contact_gym.wrappers.ContactMemory`); needs
-    contact observations.
+    contact observations. ``task_config``: fields of the task's config dataclass to change
+    from the registered id's (``{"slide_weight": "0"}``; :func:`with_overrides`).
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -87,6 +137,14 @@ def make_env(
     if image_size is not None:
         kwargs["height"], kwargs["width"] = image_size
     env = gym.make(task, **kwargs)
+    if task_config:
+        # The registered id's config, as its factory builds it, with the fields changed.
+        registered = getattr(env.unwrapped, "task_cfg", None)
+        env.close()
+        if registered is None:
+            raise ValueError(f"--task-config: {task} has no task config to change")
+        config = with_overrides(registered, task_config)
+        env = gym.make(task, task_config=config, **kwargs)
     # PPO's Gaussian starts with unit std: on the raw +-2 cm box nearly every action would be
     # clipped to a corner. The agent acts in [-1, 1] instead.
     ones = np.ones(env.action_space.shape, dtype=np.float32)
@@ -125,6 +183,7 @@ def env_from_args(args):
         args.observe_target,
         args.frame_stack,
         args.contact_memory,
+        args.task_config,
     )
 
 
@@ -268,6 +327,13 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             "(eval.json); evaluate it without the flag"
         )
     args.contact_memory = trained_memory
+    trained_config = dict(trained.get("task_config") or {})
+    if args.task_config and args.task_config != trained_config:
+        raise ValueError(
+            f"--task-config {args.task_config}: the agent in {out} was trained on "
+            f"{trained_config or 'the registered config'} (eval.json); evaluate it there"
+        )
+    args.task_config = trained_config
     for key in ("task", "seed", "contact"):
         if getattr(args, key) is None:
             setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))
@@ -334,6 +400,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "observe_target",
         "frame_stack",
         "contact_memory",
+        "task_config",
     )
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
@@ -428,6 +495,15 @@ def main(argv: list[str] | None = None) -> dict:
         "where the book touched once it is lifted; needs --contact ground_truth or model; "
         "with --eval-only, taken from the training",
     )
+    parser.add_argument(
+        "--task-config",
+        nargs="+",
+        default=None,
+        metavar="FIELD=VALUE",
+        help="change fields of the task's config dataclass from the registered id's, e.g. "
+        "--task-config slide_weight=0 max_slide=None (values are Python literals); recorded "
+        "in eval.json; with --eval-only, the training's",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -437,6 +513,10 @@ def main(argv: list[str] | None = None) -> dict:
         "eval_<source>.json",
     )
     args = parser.parse_args(argv)
+    try:
+        args.task_config = parse_task_config(args.task_config)
+    except ValueError as err:
+        parser.error(str(err))
     if args.frame_stack is not None and args.frame_stack < 1:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
     if args.contact_memory and args.contact == "none":
@@ -468,6 +548,12 @@ def main(argv: list[str] | None = None) -> dict:
     args.image_size = default_image_size(args)
     args.frame_stack = 1 if args.frame_stack is None else args.frame_stack
 
+    if args.task_config:
+        # Checked here, where a bad field is a clear error, not in the env subprocesses.
+        try:
+            env_from_args(args).close()
+        except ValueError as err:
+            parser.error(str(err))
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
         lambda: env_from_args(args),
@@ -526,6 +612,7 @@ def main(argv: list[str] | None = None) -> dict:
         observe_target=args.observe_target,
         frame_stack=args.frame_stack,
         contact_memory=args.contact_memory,
+        task_config=args.task_config,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

@@ -111,6 +111,50 @@ def test_contact_memory_is_recorded_kept_by_eval_only_and_needs_contacts(tmp_pat
         train_ppo.main(["--eval-only", "--contact-memory", "--no-video", *out])
 
 
+def test_task_config_changes_fields_of_the_registered_config(tmp_path):
+    """``--task-config slide_weight=0`` trains on the no-slide task without the charge, and
+    keeps the rest of its registered config; eval.json records it, ``--eval-only`` takes it
+    and refuses another."""
+    from contact_gym.envs.book_insertion import no_slide_task_config
+
+    env = train_ppo.make_env(
+        "BookInsertionNoSlide-v0", "none", (120, 160), task_config={"slide_weight": "0"}
+    )
+    assert env.unwrapped.task_cfg == no_slide_task_config(slide_weight=0.0)
+    env.close()
+    out = ["--out", str(tmp_path), "--no-video"]
+    trained = train_ppo.main(
+        ["--task", "BookInsertionNoSlide-v0", "--contact", "none", "--timesteps", "64"]
+        + ["--n-envs", "1", "--eval-episodes", "1", "--task-config", "slide_weight=0", *out]
+    )
+    assert trained["task_config"] == {"slide_weight": "0"}
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", *out])
+    assert again["task_config"] == {"slide_weight": "0"}
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    with pytest.raises(ValueError, match="was trained on {'slide_weight': '0'}"):
+        train_ppo.main(["--eval-only", "--task-config", "slide_weight=1", *out])
+
+
+def test_task_config_overrides_are_typed_and_checked():
+    from contact_gym.envs.book_insertion import BookInsertionConfig
+
+    cfg = train_ppo.with_overrides(
+        BookInsertionConfig(),
+        {"slide_weight": "2", "max_slide": "0.03", "gap_y_range": "[-0.05, 0.05]"},
+    )
+    assert cfg.slide_weight == 2.0 and isinstance(cfg.slide_weight, float)
+    assert cfg.max_slide == 0.03 and cfg.gap_y_range == (-0.05, 0.05)
+    with pytest.raises(ValueError, match="no such field; fields: .*slide_weight"):
+        train_ppo.with_overrides(BookInsertionConfig(), {"slide_wieght": "0"})
+    with pytest.raises(ValueError, match="is a float"):
+        train_ppo.with_overrides(BookInsertionConfig(), {"slide_weight": "'heavy'"})
+    with pytest.raises(ValueError, match="not a Python literal"):
+        train_ppo.with_overrides(BookInsertionConfig(), {"slide_weight": "heavy"})
+    with pytest.raises(ValueError, match="expected FIELD=VALUE"):
+        train_ppo.parse_task_config(["slide_weight"])
+    assert train_ppo.parse_task_config(["a=1", " b = None "]) == {"a": "1", "b": "None"}
+
+
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
     out = ["--out", str(tmp_path)]
     train_ppo.main(
