@@ -315,6 +315,42 @@ def test_book_max_slide_fails_a_sweep_on_the_row():
             BookInsertionConfig(**bad)
 
 
+def test_book_forfeit_depth_pays_no_depth_once_failed():
+    """``forfeit_depth``: a book slid past ``max_slide`` and then pushed into the gap earns
+    the depth term without it and not with it; the rewards agree until ``info["failed"]``."""
+    cfg = BookInsertionConfig(max_slide=0.02, peak_force_limit=None)
+    hang = cfg.book_size[2]
+    runs = {}
+    for forfeit in (False, True):
+        env = BookInsertionEnv(**SMALL, task_config=dataclasses.replace(cfg, forfeit_depth=forfeit))
+        _, info = env.reset(seed=5)
+        assert info["failed"] is False
+        x, top, gap_y = cfg.shelf_x, info["row_top"], info["gap_y"]
+        side_y = gap_y + info["gap_width"] / 2 + 0.05
+        steps = []
+        _drive(env, np.array([x, side_y, top + 0.01 + hang]))
+        _drive(env, np.array([x, side_y, top - 0.01 + hang]), 10)
+        for _ in range(8):  # 4 cm along the row's top: past the 2 cm allowance
+            _, reward, *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
+            steps.append((reward, info["failed"], info["insertion_depth"]))
+        _drive(env, np.array([x, info["book_bottom"][1], top + 0.01 + hang]))
+        _drive(env, np.array([x, gap_y, top + 0.01 + hang]))
+        for _ in range(15):  # down into the gap
+            goal = np.array([x, gap_y, top - 0.1 + hang])
+            delta = np.clip(goal - env.controller.target_pos(env.data), -0.02, 0.02)
+            _, reward, *_, info = env.step(delta.astype(np.float32))
+            steps.append((reward, info["failed"], info["insertion_depth"]))
+        assert info["failed"] and not info["is_success"]
+        assert info["insertion_depth"] >= cfg.insert_depth
+        runs[forfeit] = steps
+        env.close()
+    for (kept, failed, depth), (forfeited, failed_too, _) in zip(*runs.values(), strict=True):
+        assert failed == failed_too
+        credit = cfg.depth_weight * min(depth / cfg.insert_depth, 1.0) if failed else 0.0
+        assert kept - forfeited == pytest.approx(credit, abs=1e-9)
+    assert runs[False][-1][0] - runs[True][-1][0] == pytest.approx(cfg.depth_weight)
+
+
 def test_book_no_slide_variant_is_registered():
     """BookInsertionNoSlide-v0: the gentle variant with a 2 cm slide allowance."""
     import gymnasium as gym

@@ -35,7 +35,9 @@ with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the 
 ``F`` the summed normal force of the held book's contacts (the limit term only with a
 ``peak_force_limit``) and ``s`` how far the book's bottom slid on the row's top in the
 frame (``info["slide"]`` sums it over the episode; see ``max_slide``). Every term but the bonus is at
-most 0, so no step is worth more than finishing. (Earlier versions added ``+ depth_weight
+most 0, so no step is worth more than finishing. ``info["failed"]`` tells that the episode
+can no longer succeed (a limit crossed); with ``forfeit_depth`` the depth term then pays as
+if the book were out of the gap. (Earlier versions added ``+ depth_weight
 * min(depth / insert_depth, 1)`` instead: an agent then earned more by holding the book
 just short of the success depth than by inserting it, and PPO learnt that; on 4 s
 episodes its rollout success rate rose to 0.89, then fell to 0.3 with the book held
@@ -157,6 +159,12 @@ class BookInsertionConfig:
     on_top_band:
         Height band below the row's top in which the book counts as resting on the row
         (``max_slide``), m.
+    forfeit_depth:
+        Once the episode can no longer succeed (``info["failed"]``: the peak force above
+        ``peak_force_limit`` or the slide above ``max_slide``), the depth term pays its
+        minimum, ``-depth_weight``, however deep the book is. Without it a book pushed or
+        slid into the gap past a limit earns the insertion's reward all the same, and the
+        limit costs only the success bonus.
     dist_weight, depth_weight, force_weight, success_bonus:
         Reward weights (per m, per unit of missing depth fraction, per N, once).
     force_threshold:
@@ -191,6 +199,7 @@ class BookInsertionConfig:
     max_slide: float | None = None
     slide_weight: float = 0.0
     on_top_band: float = 0.005
+    forfeit_depth: bool = False
     dist_weight: float = 10.0
     depth_weight: float = 2.0
     force_weight: float = 0.02
@@ -462,18 +471,22 @@ class BookInsertionEnv(FrameTaskEnv):
             slid = float(np.linalg.norm(bottom[:2] - self._last_bottom[:2]))
         self._last_bottom = bottom.copy()
         self.slide += slid
+        failed = bool(
+            (cfg.peak_force_limit is not None and self.peak_force > cfg.peak_force_limit)
+            or (cfg.max_slide is not None and self.slide > cfg.max_slide)
+        )
         success = bool(
             depth >= cfg.insert_depth
             and force <= cfg.success_max_force
             and tilt <= cfg.success_max_tilt
-            and (cfg.peak_force_limit is None or self.peak_force <= cfg.peak_force_limit)
-            and (cfg.max_slide is None or self.slide <= cfg.max_slide)
+            and not failed
         )
         dist = float(np.linalg.norm(bottom - self.goal_point()))
         over_limit = cfg.peak_force_limit is not None and force > cfg.peak_force_limit
+        credited = 0.0 if failed and cfg.forfeit_depth else min(depth / cfg.insert_depth, 1.0)
         reward = (
             -cfg.dist_weight * dist
-            - cfg.depth_weight * (1.0 - min(depth / cfg.insert_depth, 1.0))
+            - cfg.depth_weight * (1.0 - credited)
             - cfg.force_weight * max(0.0, force - cfg.force_threshold)
             - cfg.limit_penalty * float(over_limit)
             - cfg.slide_weight * slid
@@ -481,6 +494,7 @@ class BookInsertionEnv(FrameTaskEnv):
         )
         info.update(
             is_success=success,
+            failed=failed,
             insertion_depth=depth,
             gap_y=float(self.params.gap_y),
             gap_width=self.gap_width,
