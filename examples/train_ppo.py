@@ -32,6 +32,7 @@ import imageio.v2 as imageio
 import numpy as np
 import torch
 from gymnasium.wrappers import FrameStackObservation, RescaleAction
+from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
@@ -208,7 +209,7 @@ def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2, gain: f
 
 
 def evaluate(
-    model: PPO,
+    model: PPO | RecurrentPPO,
     stats: VecNormalize,
     args,
     episodes: int,
@@ -218,7 +219,8 @@ def evaluate(
     """The policy on held-out seeds; the first episode is recorded.
 
     The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
-    stall where the task needs a search, so both are reported.
+    stall where the task needs a search, so both are reported. A recurrent policy carries
+    its LSTM state through each episode and starts every episode from zeros.
     """
     venv = DummyVecEnv([lambda: env_from_args(args)])
     venv = VecNormalize(
@@ -232,11 +234,15 @@ def evaluate(
         venv.seed(seed)
         obs = venv.reset()
         done, total = False, 0.0
+        state, episode_start = None, np.ones((1,), dtype=bool)
         while not done:
             if video is not None and i == 0:
                 frames.append(overlay(env.unwrapped.render_depth_rgb(True)[0], _shown(env)))
-            action, _ = model.predict(obs, deterministic=deterministic)
+            action, state = model.predict(
+                obs, state=state, episode_start=episode_start, deterministic=deterministic
+            )
             obs, reward, dones, infos = venv.step(action)
+            episode_start = dones
             total += float(reward[0])
             done = bool(dones[0])
         successes.append(bool(infos[0].get("is_success", False)))
@@ -327,6 +333,13 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             "(eval.json); evaluate it without the flag"
         )
     args.contact_memory = trained_memory
+    trained_recurrent = bool(trained.get("recurrent", False))
+    if args.recurrent and not trained_recurrent:
+        raise ValueError(
+            f"--recurrent: the agent in {out} was trained with a feed-forward policy "
+            "(eval.json); evaluate it without the flag"
+        )
+    args.recurrent = trained_recurrent
     trained_config = dict(trained.get("task_config") or {})
     if args.task_config and args.task_config != trained_config:
         raise ValueError(
@@ -383,7 +396,8 @@ def evaluate_saved(args, out: Path) -> dict:
     )
     if source != trained_source:
         path = out / f"eval_{source}.json"
-    model = PPO.load(out / "model.zip", device="cpu")
+    algorithm = RecurrentPPO if args.recurrent else PPO
+    model = algorithm.load(out / "model.zip", device="cpu")
     dummy = DummyVecEnv([lambda: env_from_args(args)])
     stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
     video = None if args.no_video else path.with_suffix(".mp4")
@@ -400,6 +414,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "observe_target",
         "frame_stack",
         "contact_memory",
+        "recurrent",
         "task_config",
     )
     result.update({k: trained[k] for k in keep if k in trained})
@@ -496,6 +511,13 @@ def main(argv: list[str] | None = None) -> dict:
         "with --eval-only, taken from the training",
     )
     parser.add_argument(
+        "--recurrent",
+        action="store_true",
+        help="train an LSTM policy (sb3-contrib's RecurrentPPO, 128 units, actor and critic "
+        "each their own) instead of the feed-forward one, so the agent can carry what it "
+        "felt through the episode; with --eval-only, taken from the training",
+    )
+    parser.add_argument(
         "--task-config",
         nargs="+",
         default=None,
@@ -563,8 +585,22 @@ def main(argv: list[str] | None = None) -> dict:
         vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
     )
     venv = VecNormalize(venv, norm_obs_keys=vector_keys(venv.observation_space), gamma=0.98)
-    model = PPO(
-        "MultiInputPolicy",
+    policy_kwargs = {
+        "log_std_init": -0.5,
+        "features_extractor_class": ContactFeaturesExtractor,
+        # Named, not judged from shapes: 8+ stacked frames of a vector look like a map.
+        "features_extractor_kwargs": {
+            "map_keys": tuple(k for k in MAP_KEYS if k in venv.observation_space.spaces)
+        },
+        "net_arch": {"pi": [128, 128], "vf": [128, 128]},
+    }
+    if args.recurrent:
+        policy_kwargs["lstm_hidden_size"] = 128
+    algorithm, policy = (
+        (RecurrentPPO, "MultiInputLstmPolicy") if args.recurrent else (PPO, "MultiInputPolicy")
+    )
+    model = algorithm(
+        policy,
         venv,
         n_steps=512,
         batch_size=256,
@@ -572,15 +608,7 @@ def main(argv: list[str] | None = None) -> dict:
         learning_rate=3e-4,
         gamma=0.98,
         ent_coef=0.0,
-        policy_kwargs={
-            "log_std_init": -0.5,
-            "features_extractor_class": ContactFeaturesExtractor,
-            # Named, not judged from shapes: 8+ stacked frames of a vector look like a map.
-            "features_extractor_kwargs": {
-                "map_keys": tuple(k for k in MAP_KEYS if k in venv.observation_space.spaces)
-            },
-            "net_arch": {"pi": [128, 128], "vf": [128, 128]},
-        },
+        policy_kwargs=policy_kwargs,
         tensorboard_log=str(out / "tb"),
         seed=args.seed,
         device="cpu",
@@ -612,6 +640,7 @@ def main(argv: list[str] | None = None) -> dict:
         observe_target=args.observe_target,
         frame_stack=args.frame_stack,
         contact_memory=args.contact_memory,
+        recurrent=args.recurrent,
         task_config=args.task_config,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),

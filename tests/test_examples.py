@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -109,6 +110,52 @@ def test_contact_memory_is_recorded_kept_by_eval_only_and_needs_contacts(tmp_pat
     (tmp_path / "eval.json").write_text(json.dumps({**record, "contact_memory": False}))
     with pytest.raises(ValueError, match="trained without obs\\['contact_memory'\\]"):
         train_ppo.main(["--eval-only", "--contact-memory", "--no-video", *out])
+
+
+def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path, monkeypatch):
+    """``--recurrent`` trains sb3-contrib's RecurrentPPO; evaluation passes the LSTM state
+    from step to step and restarts it at each episode; ``--eval-only`` loads it as trained
+    and refuses the flag for a feed-forward agent."""
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    out = ["--out", str(tmp_path), "--no-video"]
+    trained = train_ppo.main(
+        ["--recurrent", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", *out]
+    )
+    assert trained["recurrent"] is True
+    model = RecurrentPPO.load(tmp_path / "model.zip", device="cpu")
+    assert model.policy.lstm_actor.hidden_size == 128
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", *out])
+    assert again["recurrent"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+
+    calls = []
+    predict = model.predict
+
+    def recording(obs, state=None, episode_start=None, deterministic=False):
+        calls.append((state is None, bool(episode_start[0])))
+        return predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+
+    monkeypatch.setattr(model, "predict", recording)
+    args = argparse.Namespace(
+        task="BookInsertion-v0", contact="ground_truth", image_size=(120, 160),
+        model_map="probability", heatmap_crop=None, model_weights=None, observe_target=False,
+        frame_stack=1, contact_memory=False, task_config={}, seed=0,
+    )  # fmt: skip
+    stats = VecNormalize.load(
+        str(tmp_path / "vecnormalize.pkl"), DummyVecEnv([lambda: train_ppo.env_from_args(args)])
+    )
+    train_ppo.evaluate(model, stats, args, 2, None, deterministic=True)
+    starts = [i for i, (_, start) in enumerate(calls) if start]
+    assert len(starts) == 2 and starts[0] == 0
+    # Each episode starts from no state (zeros) and carries the returned one after that.
+    assert all(fresh == (i in starts) for i, (fresh, _) in enumerate(calls))
+
+    record = json.loads((tmp_path / "eval.json").read_text())
+    (tmp_path / "eval.json").write_text(json.dumps({**record, "recurrent": False}))
+    with pytest.raises(ValueError, match="trained with a feed-forward policy"):
+        train_ppo.main(["--eval-only", "--recurrent", *out])
 
 
 def test_task_config_changes_fields_of_the_registered_config(tmp_path):
