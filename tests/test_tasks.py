@@ -351,6 +351,35 @@ def test_book_forfeit_depth_pays_no_depth_once_failed():
     assert runs[False][-1][0] - runs[True][-1][0] == pytest.approx(cfg.depth_weight)
 
 
+def test_book_fail_reward_replaces_the_shaped_reward_once_failed():
+    """``fail_reward``: the rewards agree with the shaped ones until ``info["failed"]`` and
+    are the constant from that frame on, the failing frame included."""
+    cfg = BookInsertionConfig(max_slide=0.02, peak_force_limit=None)
+    hang = cfg.book_size[2]
+    runs = {}
+    for fail_reward in (None, -4.0):
+        env = BookInsertionEnv(
+            **SMALL, task_config=dataclasses.replace(cfg, fail_reward=fail_reward)
+        )
+        _, info = env.reset(seed=5)
+        x, top, gap_y = cfg.shelf_x, info["row_top"], info["gap_y"]
+        side_y = gap_y + info["gap_width"] / 2 + 0.05
+        steps = []
+        _drive(env, np.array([x, side_y, top + 0.01 + hang]))
+        _drive(env, np.array([x, side_y, top - 0.01 + hang]), 10)
+        for _ in range(10):  # 5 cm along the row's top: past the 2 cm allowance
+            _, reward, *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
+            steps.append((reward, info["failed"]))
+        runs[fail_reward] = steps
+        env.close()
+    shaped, constant = runs[None], runs[-4.0]
+    assert [f for _, f in shaped] == [f for _, f in constant]
+    assert not shaped[0][1] and shaped[-1][1]
+    for (kept, failed), (paid, _) in zip(shaped, constant, strict=True):
+        assert paid == (-4.0 if failed else pytest.approx(kept, abs=1e-9))
+    assert any(failed and kept != -4.0 for kept, failed in shaped)
+
+
 def test_book_no_slide_variant_is_registered():
     """BookInsertionNoSlide-v0: the gentle variant with a 2 cm slide allowance."""
     import gymnasium as gym

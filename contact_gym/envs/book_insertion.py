@@ -37,7 +37,7 @@ with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the 
 frame (``info["slide"]`` sums it over the episode; see ``max_slide``). Every term but the bonus is at
 most 0, so no step is worth more than finishing. ``info["failed"]`` tells that the episode
 can no longer succeed (a limit crossed); with ``forfeit_depth`` the depth term then pays as
-if the book were out of the gap. (Earlier versions added ``+ depth_weight
+if the book were out of the gap, with ``fail_reward`` every frame pays that constant instead. (Earlier versions added ``+ depth_weight
 * min(depth / insert_depth, 1)`` instead: an agent then earned more by holding the book
 just short of the success depth than by inserting it, and PPO learnt that; on 4 s
 episodes its rollout success rate rose to 0.89, then fell to 0.3 with the book held
@@ -165,6 +165,12 @@ class BookInsertionConfig:
         minimum, ``-depth_weight``, however deep the book is. Without it a book pushed or
         slid into the gap past a limit earns the insertion's reward all the same, and the
         limit costs only the success bonus.
+    fail_reward:
+        Once the episode can no longer succeed (``info["failed"]``), every frame from then
+        on, the failing one included, pays this reward instead of the shaped one, whatever
+        the agent does (e.g. -4: below any shaped frame that does not cross the force
+        limit): crossing a limit then costs what the rest of the episode would have been
+        worth. None: the shaped reward goes on.
     dist_weight, depth_weight, force_weight, success_bonus:
         Reward weights (per m, per unit of missing depth fraction, per N, once).
     force_threshold:
@@ -200,6 +206,7 @@ class BookInsertionConfig:
     slide_weight: float = 0.0
     on_top_band: float = 0.005
     forfeit_depth: bool = False
+    fail_reward: float | None = None
     dist_weight: float = 10.0
     depth_weight: float = 2.0
     force_weight: float = 0.02
@@ -492,6 +499,8 @@ class BookInsertionEnv(FrameTaskEnv):
             - cfg.slide_weight * slid
             + cfg.success_bonus * float(success)
         )
+        if failed and cfg.fail_reward is not None:
+            reward = cfg.fail_reward
         info.update(
             is_success=success,
             failed=failed,
