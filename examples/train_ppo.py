@@ -312,13 +312,6 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
                 f"{recorded[0]}x{recorded[1]} (eval.json), and its EE pixel and contact "
                 "heatmap are in image pixels; evaluate with that"
             )
-    trained_target = bool(trained.get("observe_target", False))
-    if args.observe_target and not trained_target:
-        raise ValueError(
-            f"--observe-target: the agent in {out} was trained without obs['target_offset'] "
-            "(eval.json); evaluate it without the flag"
-        )
-    args.observe_target = trained_target
     trained_stack = int(trained.get("frame_stack", 1))
     if args.frame_stack is not None and args.frame_stack != trained_stack:
         raise ValueError(
@@ -326,20 +319,20 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             f"{trained_stack} stacked frames (eval.json); evaluate it with that"
         )
     args.frame_stack = trained_stack
-    trained_memory = bool(trained.get("contact_memory", False))
-    if args.contact_memory and not trained_memory:
-        raise ValueError(
-            f"--contact-memory: the agent in {out} was trained without obs['contact_memory'] "
-            "(eval.json); evaluate it without the flag"
-        )
-    args.contact_memory = trained_memory
-    trained_recurrent = bool(trained.get("recurrent", False))
-    if args.recurrent and not trained_recurrent:
-        raise ValueError(
-            f"--recurrent: the agent in {out} was trained with a feed-forward policy "
-            "(eval.json); evaluate it without the flag"
-        )
-    args.recurrent = trained_recurrent
+    # Switches the agent's inputs or network depend on: one trained without a switch cannot
+    # be evaluated with it, and one trained with it keeps it.
+    for key, flag, trained_as in (
+        ("observe_target", "--observe-target", "without obs['target_offset']"),
+        ("contact_memory", "--contact-memory", "without obs['contact_memory']"),
+        ("recurrent", "--recurrent", "with a feed-forward policy"),
+    ):
+        recorded = bool(trained.get(key, False))
+        if getattr(args, key) and not recorded:
+            raise ValueError(
+                f"{flag}: the agent in {out} was trained {trained_as} (eval.json); evaluate it "
+                "without the flag"
+            )
+        setattr(args, key, recorded)
     trained_config = dict(trained.get("task_config") or {})
     if args.task_config and args.task_config != trained_config:
         raise ValueError(

@@ -315,6 +315,21 @@ def test_book_max_slide_fails_a_sweep_on_the_row():
             BookInsertionConfig(**bad)
 
 
+def _slide_on_row(env, info: dict, frames: int) -> list[tuple[float, dict]]:
+    """Set the book on the row 5 cm beside the gap, then slide it along the row's top by
+    5 mm a frame for ``frames`` frames; (reward, info) of each sliding frame."""
+    cfg = env.task_cfg
+    x, top, hang = cfg.shelf_x, info["row_top"], cfg.book_size[2]
+    side_y = info["gap_y"] + info["gap_width"] / 2 + 0.05
+    _drive(env, np.array([x, side_y, top + 0.01 + hang]))
+    _drive(env, np.array([x, side_y, top - 0.01 + hang]), 10)
+    slid = []
+    for _ in range(frames):
+        _, reward, *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
+        slid.append((reward, info))
+    return slid
+
+
 def test_book_forfeit_depth_pays_no_depth_once_failed():
     """``forfeit_depth``: a book slid past ``max_slide`` and then pushed into the gap earns
     the depth term without it and not with it; the rewards agree until ``info["failed"]``."""
@@ -326,13 +341,10 @@ def test_book_forfeit_depth_pays_no_depth_once_failed():
         _, info = env.reset(seed=5)
         assert info["failed"] is False
         x, top, gap_y = cfg.shelf_x, info["row_top"], info["gap_y"]
-        side_y = gap_y + info["gap_width"] / 2 + 0.05
-        steps = []
-        _drive(env, np.array([x, side_y, top + 0.01 + hang]))
-        _drive(env, np.array([x, side_y, top - 0.01 + hang]), 10)
-        for _ in range(8):  # 4 cm along the row's top: past the 2 cm allowance
-            _, reward, *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
-            steps.append((reward, info["failed"], info["insertion_depth"]))
+        # 4 cm along the row's top: past the 2 cm allowance.
+        slid = _slide_on_row(env, info, 8)
+        steps = [(r, i["failed"], i["insertion_depth"]) for r, i in slid]
+        info = slid[-1][1]
         _drive(env, np.array([x, info["book_bottom"][1], top + 0.01 + hang]))
         _drive(env, np.array([x, gap_y, top + 0.01 + hang]))
         for _ in range(15):  # down into the gap
@@ -355,22 +367,14 @@ def test_book_fail_reward_replaces_the_shaped_reward_once_failed():
     """``fail_reward``: the rewards agree with the shaped ones until ``info["failed"]`` and
     are the constant from that frame on, the failing frame included."""
     cfg = BookInsertionConfig(max_slide=0.02, peak_force_limit=None)
-    hang = cfg.book_size[2]
     runs = {}
     for fail_reward in (None, -4.0):
         env = BookInsertionEnv(
             **SMALL, task_config=dataclasses.replace(cfg, fail_reward=fail_reward)
         )
         _, info = env.reset(seed=5)
-        x, top, gap_y = cfg.shelf_x, info["row_top"], info["gap_y"]
-        side_y = gap_y + info["gap_width"] / 2 + 0.05
-        steps = []
-        _drive(env, np.array([x, side_y, top + 0.01 + hang]))
-        _drive(env, np.array([x, side_y, top - 0.01 + hang]), 10)
-        for _ in range(10):  # 5 cm along the row's top: past the 2 cm allowance
-            _, reward, *_, info = env.step(np.array([0.0, 0.005, 0.0], np.float32))
-            steps.append((reward, info["failed"]))
-        runs[fail_reward] = steps
+        # 5 cm along the row's top: past the 2 cm allowance.
+        runs[fail_reward] = [(r, i["failed"]) for r, i in _slide_on_row(env, info, 10)]
         env.close()
     shaped, constant = runs[None], runs[-4.0]
     assert [f for _, f in shaped] == [f for _, f in constant]

@@ -37,11 +37,11 @@ with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the 
 frame (``info["slide"]`` sums it over the episode; see ``max_slide``). Every term but the bonus is at
 most 0, so no step is worth more than finishing. ``info["failed"]`` tells that the episode
 can no longer succeed (a limit crossed); with ``forfeit_depth`` the depth term then pays as
-if the book were out of the gap, with ``fail_reward`` every frame pays that constant instead. (Earlier versions added ``+ depth_weight
-* min(depth / insert_depth, 1)`` instead: an agent then earned more by holding the book
-just short of the success depth than by inserting it, and PPO learnt that; on 4 s
-episodes its rollout success rate rose to 0.89, then fell to 0.3 with the book held
-6-8 cm deep.)
+if the book were out of the gap, with ``fail_reward`` every frame pays that constant
+instead. (Earlier versions added ``+ depth_weight * min(depth / insert_depth, 1)``
+instead: an agent then earned more by holding the book just short of the success depth
+than by inserting it, and PPO learnt that; on 4 s episodes its rollout success rate rose
+to 0.89, then fell to 0.3 with the book held 6-8 cm deep.)
 Episodes truncate after
 ``episode_seconds`` (10 s = 100 steps at 10 Hz by default).
 
