@@ -42,11 +42,16 @@ from contact_gym.wrappers import ContactMemory, Im2ContactObservation
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
+from policies.imitation import behaviour_clone, collect_demonstrations
+from policies.scripted import SCRIPTED_POLICIES
 
 #: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
 MAP_KEYS = ("contact_heatmap",)
 #: Seeds at and above this are never used for training.
 EVAL_SEED_BASE = 1_000_000
+#: Teacher episodes of ``--bc-episodes`` reset with seeds from here (+ 10,000 x seed + i):
+#: training seeds, apart from the evaluation's.
+DEMO_SEED_BASE = 500_000
 #: Values of the options left out when training. ``--eval-only`` takes those left out from
 #: the training's eval.json instead, so a saved agent is evaluated as it was trained.
 TRAINING_DEFAULTS = {
@@ -409,6 +414,8 @@ def evaluate_saved(args, out: Path) -> dict:
         "contact_memory",
         "recurrent",
         "task_config",
+        "bc_episodes",
+        "bc",
     )
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
@@ -427,6 +434,37 @@ def evaluate_saved(args, out: Path) -> dict:
         f"over {args.eval_episodes} held-out seeds ({path})"
     )
     return result
+
+
+def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
+    """``--bc-episodes``: clone the task's scripted baseline into ``model`` (and set
+    ``venv``'s normalization from its episodes); returns what eval.json records of it.
+
+    The teacher reads the simulator's contacts whatever the agent is given, so agents with
+    other ``--contact`` sources clone the same episodes and differ only in what they see.
+    """
+    env = env_from_args(args)
+    teacher = SCRIPTED_POLICIES[args.task].for_env(env)
+    seeds = [DEMO_SEED_BASE + 10_000 * args.seed + i for i in range(args.bc_episodes)]
+    bound = env.unwrapped.action_space.high
+    demos = collect_demonstrations(env, teacher, seeds, bound, reset_teacher=teacher.reset)
+    env.close()
+    report = behaviour_clone(model, venv, demos, epochs=args.bc_epochs, seed=args.seed)
+    print(
+        f"behaviour cloning: {args.bc_episodes} teacher episodes ({demos.success_rate:.0%} "
+        f"successful, {len(demos)} frames), action NLL {report.policy_nll[-1]:.3f}, "
+        f"policy std {report.action_std[-1]:.3f}"
+    )
+    return {
+        "episodes": args.bc_episodes,
+        "epochs": args.bc_epochs,
+        "frames": len(demos),
+        "teacher_success_rate": demos.success_rate,
+        "first_epoch_policy_nll": report.policy_nll[0],
+        "final_policy_nll": report.policy_nll[-1],
+        "final_value_mse": report.value_mse[-1],
+        "final_action_std": report.action_std[-1],
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -519,6 +557,20 @@ def main(argv: list[str] | None = None) -> dict:
         "--task-config slide_weight=0 max_slide=None (values are Python literals); recorded "
         "in eval.json; with --eval-only, the training's",
     )
+    parser.add_argument(
+        "--bc-episodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="warm-start PPO by behaviour cloning: run the task's scripted baseline "
+        "(policies.scripted, with the simulator's contacts, whatever --contact gives the "
+        "agent) for N episodes in the agent's env, fit the policy and value head to them, "
+        "then train PPO for --timesteps (0: evaluate the cloned policy). Default 0: no warm "
+        "start; not with --recurrent",
+    )
+    parser.add_argument(
+        "--bc-epochs", type=int, default=30, help="passes over the demonstrations (--bc-episodes)"
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -534,6 +586,14 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(str(err))
     if args.frame_stack is not None and args.frame_stack < 1:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
+    if args.bc_episodes < 0 or args.bc_epochs < 1:
+        parser.error("--bc-episodes must be at least 0 and --bc-epochs at least 1")
+    if args.bc_episodes and args.recurrent:
+        parser.error("--bc-episodes warm-starts the feed-forward policy; not with --recurrent")
+    if args.bc_episodes and args.eval_only:
+        parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
+    if args.timesteps < 0 or (args.timesteps == 0 and not args.bc_episodes):
+        parser.error("--timesteps must be positive (0 only with --bc-episodes: the clone alone)")
     if args.contact_memory and args.contact == "none":
         parser.error(
             "--contact-memory needs contact observations (--contact ground_truth or model)"
@@ -560,6 +620,11 @@ def main(argv: list[str] | None = None) -> dict:
     if args.eval_only:
         return evaluate_saved(args, out)
     vars(args).update(named)
+    if args.bc_episodes and args.task not in SCRIPTED_POLICIES:
+        parser.error(
+            f"--bc-episodes: {args.task} has no scripted baseline to clone; tasks with one: "
+            f"{', '.join(sorted(SCRIPTED_POLICIES))}"
+        )
     args.image_size = default_image_size(args)
     args.frame_stack = 1 if args.frame_stack is None else args.frame_stack
 
@@ -608,7 +673,10 @@ def main(argv: list[str] | None = None) -> dict:
         verbose=0,
     )
     t0 = time.perf_counter()
-    model.learn(total_timesteps=args.timesteps, progress_bar=True)
+    clone = warm_start(model, venv, args) if args.bc_episodes else None
+    clone_s = time.perf_counter() - t0
+    if args.timesteps:
+        model.learn(total_timesteps=args.timesteps, progress_bar=True)
     train_s = time.perf_counter() - t0
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
@@ -635,9 +703,12 @@ def main(argv: list[str] | None = None) -> dict:
         contact_memory=args.contact_memory,
         recurrent=args.recurrent,
         task_config=args.task_config,
+        bc_episodes=args.bc_episodes,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )
+    if clone is not None:
+        result["bc"] = {**clone, "seconds": round(clone_s, 1)}
     write_json(out / "eval.json", result)
     print(
         f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "

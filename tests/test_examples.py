@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
@@ -180,6 +181,37 @@ def test_task_config_changes_fields_of_the_registered_config(tmp_path):
     assert again["successes_mean_action"] == trained["successes_mean_action"]
     with pytest.raises(ValueError, match="was trained on {'slide_weight': '0'}"):
         train_ppo.main(["--eval-only", "--task-config", "slide_weight=1", *out])
+
+
+def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
+    out = ["--out", str(tmp_path)]
+    base = ["--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    for bad, message in (
+        (["--bc-episodes", "2", "--recurrent"], "not with --recurrent"),
+        (["--timesteps", "0"], "0 only with --bc-episodes"),
+        (["--bc-episodes", "-1"], "--bc-episodes must be at least 0"),
+        (["--task", "ContactPanda-v0", "--bc-episodes", "2"], "no scripted baseline"),
+    ):
+        with pytest.raises(SystemExit):
+            train_ppo.main([*bad, *base, "--out", str(tmp_path / "bad")])
+        assert message in capsys.readouterr().err
+    result = train_ppo.main(
+        ["--bc-episodes", "2", "--bc-epochs", "3", "--timesteps", "0", *base, *out]
+    )
+    bc = result["bc"]
+    assert result["bc_episodes"] == 2 and bc["episodes"] == 2 and bc["epochs"] == 3
+    assert 0 < bc["frames"] and 0.0 <= bc["teacher_success_rate"] <= 1.0
+    assert bc["final_policy_nll"] < bc["first_epoch_policy_nll"]
+    assert json.loads((tmp_path / "eval.json").read_text())["bc"] == bc
+    # The normalization the clone was fitted in is the one saved with it.
+    stats = VecNormalize.load(str(tmp_path / "vecnormalize.pkl"), DummyVecEnv([_book_env]))
+    assert stats.obs_rms["proprio"].count >= bc["frames"]
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["successes_mean_action"] == result["successes_mean_action"]
+
+
+def _book_env():
+    return train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160))
 
 
 def test_task_config_overrides_are_typed_and_checked():

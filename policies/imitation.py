@@ -1,0 +1,256 @@
+"""Behaviour cloning of a scripted teacher into an SB3 PPO policy (a warm start for PPO).
+
+PPO explores with Gaussian noise around its mean action; a search that pays only once it
+succeeds (lift the book off the row, move it over the gap the touch showed, set it down)
+is rarely stumbled on that way. The task's scripted baseline already performs it, so its
+episodes can start the policy off: :func:`collect_demonstrations` runs a *teacher* (any
+``teacher(obs, info) -> action`` in the env's own units, e.g. a
+:data:`policies.scripted.SCRIPTED_POLICIES` controller with the simulator's contacts) in the
+agent's env and records what the *agent* would see; :func:`behaviour_clone` fits the PPO
+policy's Gaussian to the teacher's actions (maximum likelihood, so its state-independent
+std shrinks to the teacher's residual) and its value head to the discounted returns, in
+the observation and reward scale of the training's ``VecNormalize``.
+
+The teacher may see more than the agent (it reads ``info["contacts"]``): agents with
+different observations can then be warm-started from the same demonstrations, and differ
+only in what they are given to imitate it with.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
+from tqdm.auto import tqdm
+
+Teacher = Callable[[dict, dict], np.ndarray]
+
+
+@dataclass
+class Demonstrations:
+    """Frames of teacher episodes as the agent sees them.
+
+    Attributes
+    ----------
+    obs:
+        Per observation key, the (N, ...) stacked observations the actions were taken in.
+    actions:
+        (N, action_dim) the teacher's actions in the agent's action units (the env's
+        action space after its wrappers, e.g. [-1, 1] under ``RescaleAction``), clipped to
+        that space.
+    rewards:
+        (N,) the env's (unnormalized) reward of each frame.
+    episode_ends:
+        (N,) True at the last frame of each episode (terminated or truncated).
+    terminated:
+        (N,) True where the episode ended in a terminal state (no bootstrap beyond it).
+    successes:
+        Per episode, ``info["is_success"]`` at its end.
+    seeds:
+        Per episode, the reset seed.
+    """
+
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    rewards: np.ndarray
+    episode_ends: np.ndarray
+    terminated: np.ndarray
+    successes: list[bool]
+    seeds: list[int]
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.successes)) if self.successes else 0.0
+
+    def returns_to_go(self, gamma: float) -> np.ndarray:
+        """(N,) discounted return from each frame to its episode's end (no bootstrap)."""
+        out = np.zeros(len(self), dtype=np.float64)
+        running = 0.0
+        for i in range(len(self) - 1, -1, -1):
+            if self.episode_ends[i]:
+                running = 0.0
+            running = self.rewards[i] + gamma * running
+            out[i] = running
+        return out
+
+
+def collect_demonstrations(
+    env: gym.Env,
+    teacher: Teacher,
+    seeds: Sequence[int],
+    action_scale: float | np.ndarray = 1.0,
+    reset_teacher: Callable[[], None] | None = None,
+    progress: bool = True,
+) -> Demonstrations:
+    """Run ``teacher`` for one episode per seed in ``env`` and record the agent's view.
+
+    Parameters
+    ----------
+    env:
+        The env as the agent sees it (its wrappers included); its observations are stored.
+    teacher:
+        ``teacher(obs, info) -> action`` in the units of ``action_scale`` times the agent's
+        action (e.g. metres per frame for a book-insertion controller under
+        ``RescaleAction``: ``action_scale`` is then the raw bound, 0.02 m).
+    seeds:
+        Reset seeds, one episode each. Use training seeds, never evaluation ones.
+    action_scale:
+        The teacher's action divided by this is the agent's (clipped to the agent's space).
+    reset_teacher:
+        Called before each episode (e.g. ``policy.reset``); None: nothing.
+    progress:
+        Show a progress bar.
+    """
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(f"collect_demonstrations needs a Box action space, got {space}")
+    if not isinstance(env.observation_space, gym.spaces.Dict):
+        raise TypeError(
+            f"collect_demonstrations needs a Dict observation space, got {env.observation_space}"
+        )
+    if len(seeds) == 0:
+        raise ValueError("collect_demonstrations needs at least one seed")
+    scale = np.asarray(action_scale, dtype=np.float64)
+    if np.any(scale <= 0):
+        raise ValueError(f"action_scale must be positive, got {action_scale}")
+    frames: dict[str, list[np.ndarray]] = {k: [] for k in env.observation_space.spaces}
+    actions, rewards, ends, terminals, successes = [], [], [], [], []
+    for seed in tqdm(seeds, desc="demonstrations", disable=not progress):
+        if reset_teacher is not None:
+            reset_teacher()
+        obs, info = env.reset(seed=int(seed))
+        done = False
+        while not done:
+            action = np.asarray(teacher(obs, info), dtype=np.float64) / scale
+            action = np.clip(action, space.low, space.high).astype(space.dtype)
+            for key in frames:
+                frames[key].append(np.asarray(obs[key]))
+            obs, reward, terminated, truncated, info = env.step(action)
+            done = bool(terminated or truncated)
+            actions.append(action)
+            rewards.append(float(reward))
+            ends.append(done)
+            terminals.append(bool(terminated))
+        successes.append(bool(info.get("is_success", False)))
+    return Demonstrations(
+        obs={k: np.stack(v) for k, v in frames.items()},
+        actions=np.stack(actions),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        episode_ends=np.asarray(ends),
+        terminated=np.asarray(terminals),
+        successes=successes,
+        seeds=[int(s) for s in seeds],
+    )
+
+
+def fit_normalizer(venv: VecNormalize, demos: Demonstrations, gamma: float) -> None:
+    """Set ``venv``'s observation and return statistics from the demonstrations.
+
+    PPO then starts with the scale the cloned policy was fitted in, and VecNormalize's
+    running update goes on from there. The return statistics follow VecNormalize's own
+    rule (the running discounted sum of rewards, restarted at episode ends).
+    """
+    for key in venv.norm_obs_keys or []:
+        venv.obs_rms[key].update(demos.obs[key].astype(np.float64))
+    if venv.norm_reward:
+        running, discounted = 0.0, np.empty(len(demos))
+        for i, reward in enumerate(demos.rewards):
+            running = running * gamma + reward
+            discounted[i] = running
+            if demos.episode_ends[i]:
+                running = 0.0
+        venv.ret_rms.update(discounted)
+
+
+@dataclass
+class CloneReport:
+    """What :func:`behaviour_clone` fitted: per epoch, the mean losses over its batches."""
+
+    policy_nll: list[float]
+    value_mse: list[float]
+    action_std: list[float]
+
+
+def behaviour_clone(
+    model: PPO,
+    venv: VecNormalize,
+    demos: Demonstrations,
+    epochs: int = 30,
+    batch_size: int = 256,
+    learning_rate: float = 1e-3,
+    value_weight: float = 0.5,
+    seed: int = 0,
+    progress: bool = True,
+) -> CloneReport:
+    """Fit ``model``'s policy to the demonstrations (in ``venv``'s normalization).
+
+    The loss per batch is the negative log-likelihood of the teacher's actions under the
+    policy's Gaussian plus ``value_weight`` times the squared error of the value head
+    against the discounted returns-to-go (``model.gamma``, scaled as VecNormalize scales
+    rewards). Calls :func:`fit_normalizer` first. A fresh Adam optimizer is used, so PPO's
+    own optimizer state is untouched.
+
+    Raises
+    ------
+    ValueError
+        For a recurrent policy (its state would need whole sequences), or demonstrations
+        whose keys or action shape differ from the model's spaces.
+    """
+    policy = model.policy
+    if hasattr(policy, "lstm_actor"):
+        raise ValueError("behaviour_clone fits feed-forward PPO policies, not recurrent ones")
+    space = model.observation_space
+    missing = set(space.spaces) - set(demos.obs)
+    if missing:
+        raise ValueError(f"demonstrations lack the observation keys {sorted(missing)}")
+    if demos.actions.shape[1:] != model.action_space.shape:
+        raise ValueError(
+            f"demonstration actions have shape {demos.actions.shape[1:]}, the model's "
+            f"action space {model.action_space.shape}"
+        )
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"epochs and batch_size must be at least 1, got {epochs}, {batch_size}")
+    fit_normalizer(venv, demos, model.gamma)
+    obs = venv.normalize_obs({k: demos.obs[k] for k in space.spaces})
+    returns = demos.returns_to_go(model.gamma)
+    if venv.norm_reward:
+        returns = returns / np.sqrt(venv.ret_rms.var + venv.epsilon)
+    obs_t = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in obs.items()}
+    actions_t = torch.as_tensor(demos.actions, dtype=torch.float32)
+    returns_t = torch.as_tensor(returns, dtype=torch.float32)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+    generator = torch.Generator().manual_seed(seed)
+    report = CloneReport([], [], [])
+    policy.set_training_mode(True)
+    for _ in tqdm(range(epochs), desc="behaviour cloning", disable=not progress):
+        order = torch.randperm(len(demos), generator=generator)
+        nll_sum = mse_sum = 0.0
+        batches = 0
+        for start in range(0, len(demos), batch_size):
+            idx = order[start : start + batch_size]
+            values, log_prob, _ = policy.evaluate_actions(
+                {k: v[idx] for k, v in obs_t.items()}, actions_t[idx]
+            )
+            nll = -log_prob.mean()
+            mse = torch.nn.functional.mse_loss(values.flatten(), returns_t[idx])
+            loss = nll + value_weight * mse
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
+            optimizer.step()
+            nll_sum += nll.item()
+            mse_sum += mse.item()
+            batches += 1
+        report.policy_nll.append(nll_sum / batches)
+        report.value_mse.append(mse_sum / batches)
+        report.action_std.append(torch.exp(policy.log_std.detach()).mean().item())
+    policy.set_training_mode(False)
+    return report

@@ -1,0 +1,139 @@
+"""Behaviour cloning of a teacher into a PPO policy (policies.imitation)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from policies.imitation import (
+    Demonstrations,
+    behaviour_clone,
+    collect_demonstrations,
+    fit_normalizer,
+)
+
+
+class DriftEnv(gym.Env):
+    """A point in 2D whose best action (in units of 0.1 m) is minus its offset from 5 m:
+    the teacher's action depends on the observation, and the observation is far from zero
+    mean, so the normalization matters. Ends after ``length`` frames; reward -|offset|."""
+
+    def __init__(self, length: int = 5):
+        self.observation_space = spaces.Dict(
+            {"pos": spaces.Box(-100.0, 100.0, (2,), np.float32), "t": spaces.Box(0, 10, (1,))}
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.length = length
+
+    def _obs(self):
+        return {"pos": self.pos.astype(np.float32), "t": np.array([self.t], np.float32)}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos, self.t = 5.0 + self.np_random.uniform(-0.5, 0.5, 2), 0
+        return self._obs(), {"offset": self.pos - 5.0}
+
+    def step(self, action):
+        self.pos = self.pos + 0.1 * np.asarray(action, float)
+        self.t += 1
+        reward = -float(np.abs(self.pos - 5.0).sum())
+        return self._obs(), reward, False, self.t >= self.length, {"offset": self.pos - 5.0}
+
+
+def teacher(obs, info):
+    """In metres per frame: the agent's unit is 0.1 m (``action_scale``)."""
+    return -0.5 * info["offset"]
+
+
+def test_demonstrations_hold_the_observation_each_action_was_taken_in():
+    env = DriftEnv(length=4)
+    demos = collect_demonstrations(env, teacher, [3, 4, 5], action_scale=0.1, progress=False)
+    assert len(demos) == 12 and demos.seeds == [3, 4, 5]
+    assert demos.episode_ends.tolist() == [False, False, False, True] * 3
+    assert not demos.terminated.any()  # truncated only
+    obs, info = env.reset(seed=3)
+    np.testing.assert_allclose(demos.obs["pos"][0], obs["pos"])
+    # Scaled into the agent's units: -0.5 * offset / 0.1, clipped to [-1, 1].
+    np.testing.assert_allclose(demos.actions[0], np.clip(-5.0 * info["offset"], -1, 1), atol=1e-6)
+    obs, *_ = env.step(demos.actions[0])
+    np.testing.assert_allclose(demos.obs["pos"][1], obs["pos"])
+
+
+def test_returns_to_go_restart_at_episode_ends():
+    demos = Demonstrations(
+        obs={},
+        actions=np.zeros((4, 1)),
+        rewards=np.array([1.0, 2.0, 3.0, 4.0]),
+        episode_ends=np.array([False, True, False, True]),
+        terminated=np.array([False, True, False, True]),
+        successes=[True, True],
+        seeds=[0, 1],
+    )
+    np.testing.assert_allclose(demos.returns_to_go(0.5), [2.0, 2.0, 5.0, 4.0])
+
+
+def test_collect_demonstrations_rejects_bad_input():
+    with pytest.raises(ValueError, match="at least one seed"):
+        collect_demonstrations(DriftEnv(), teacher, [], progress=False)
+    with pytest.raises(ValueError, match="action_scale must be positive"):
+        collect_demonstrations(DriftEnv(), teacher, [0], action_scale=0.0, progress=False)
+
+
+def _model(seed: int = 0):
+    venv = VecNormalize(DummyVecEnv([lambda: DriftEnv(length=5)]), gamma=0.9)
+    model = PPO("MultiInputPolicy", venv, n_steps=16, batch_size=16, gamma=0.9, seed=seed)
+    return model, venv
+
+
+def test_fit_normalizer_takes_the_demonstrations_statistics():
+    demos = collect_demonstrations(DriftEnv(), teacher, range(20), 0.1, progress=False)
+    _, venv = _model()
+    fit_normalizer(venv, demos, gamma=0.9)
+    np.testing.assert_allclose(venv.obs_rms["pos"].mean, demos.obs["pos"].mean(0), rtol=1e-3)
+    np.testing.assert_allclose(venv.obs_rms["pos"].var, demos.obs["pos"].var(0), rtol=0.05)
+    assert venv.ret_rms.var > 1e-3  # no longer the initial ones
+
+
+def test_behaviour_clone_makes_the_policy_act_as_the_teacher():
+    demos = collect_demonstrations(DriftEnv(), teacher, range(200), 0.1, progress=False)
+    model, venv = _model()
+    fresh = collect_demonstrations(DriftEnv(), teacher, range(1000, 1020), 0.1, progress=False)
+
+    def action_error() -> float:
+        obs = venv.normalize_obs({k: fresh.obs[k] for k in ("pos", "t")})
+        action, _ = model.predict(obs, deterministic=True)
+        return float(np.abs(action - fresh.actions).mean())
+
+    def value_error() -> float:
+        obs = venv.normalize_obs({k: fresh.obs[k] for k in ("pos", "t")})
+        with torch.no_grad():
+            values = model.policy.predict_values(model.policy.obs_to_tensor(obs)[0]).flatten()
+        target = fresh.returns_to_go(0.9) / np.sqrt(venv.ret_rms.var + venv.epsilon)
+        return float(np.abs(values.numpy() - target).mean())
+
+    before = action_error()
+    report = behaviour_clone(model, venv, demos, epochs=60, batch_size=64, progress=False)
+    after = action_error()
+    assert after < 0.1 < before, (before, after)
+    assert report.policy_nll[-1] < report.policy_nll[0]
+    assert report.action_std[-1] < report.action_std[0]  # the Gaussian narrows to the teacher
+    assert value_error() < 0.3 * np.abs(fresh.returns_to_go(0.9)).mean() / np.sqrt(
+        venv.ret_rms.var + venv.epsilon
+    )
+
+
+def test_behaviour_clone_rejects_mismatched_demonstrations():
+    model, venv = _model()
+    demos = collect_demonstrations(DriftEnv(), teacher, [0], 0.1, progress=False)
+    del demos.obs["t"]
+    with pytest.raises(ValueError, match="lack the observation keys \\['t'\\]"):
+        behaviour_clone(model, venv, demos, progress=False)
+    demos = collect_demonstrations(DriftEnv(), teacher, [0], 0.1, progress=False)
+    demos.actions = demos.actions[:, :1]
+    with pytest.raises(ValueError, match="action space"):
+        behaviour_clone(model, venv, demos, progress=False)
