@@ -42,16 +42,17 @@ from contact_gym.wrappers import ContactMemory, Im2ContactObservation
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
-from policies.imitation import behaviour_clone, collect_demonstrations
+from policies.imitation import behaviour_clone, collect_demonstrations, dagger
 from policies.scripted import SCRIPTED_POLICIES
 
 #: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
 MAP_KEYS = ("contact_heatmap",)
 #: Seeds at and above this are never used for training.
 EVAL_SEED_BASE = 1_000_000
-#: Teacher episodes of ``--bc-episodes`` reset with seeds from here (+ 10,000 x seed + i):
-#: training seeds, apart from the evaluation's.
+#: Teacher and DAgger episodes (``--bc-episodes``, ``--dagger-rounds``) reset with seeds
+#: from here (+ 10,000 x training seed + i): training seeds, apart from the evaluation's.
 DEMO_SEED_BASE = 500_000
+DEMO_SEEDS_PER_TRAINING_SEED = 10_000
 #: Values of the options left out when training. ``--eval-only`` takes those left out from
 #: the training's eval.json instead, so a saved agent is evaluated as it was trained.
 TRAINING_DEFAULTS = {
@@ -415,6 +416,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "recurrent",
         "task_config",
         "bc_episodes",
+        "dagger_rounds",
         "bc",
     )
     result.update({k: trained[k] for k in keep if k in trained})
@@ -438,24 +440,25 @@ def evaluate_saved(args, out: Path) -> dict:
 
 def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
     """``--bc-episodes``: clone the task's scripted baseline into ``model`` (and set
-    ``venv``'s normalization from its episodes); returns what eval.json records of it.
+    ``venv``'s normalization from its episodes), then ``--dagger-rounds`` of DAgger; returns
+    what eval.json records of it.
 
     The teacher reads the simulator's contacts whatever the agent is given, so agents with
     other ``--contact`` sources clone the same episodes and differ only in what they see.
     """
     env = env_from_args(args)
     teacher = SCRIPTED_POLICIES[args.task].for_env(env)
-    seeds = [DEMO_SEED_BASE + 10_000 * args.seed + i for i in range(args.bc_episodes)]
+    first = DEMO_SEED_BASE + DEMO_SEEDS_PER_TRAINING_SEED * args.seed
+    seeds = [first + i for i in range(args.bc_episodes)]
     bound = env.unwrapped.action_space.high
     demos = collect_demonstrations(env, teacher, seeds, bound, reset_teacher=teacher.reset)
-    env.close()
     report = behaviour_clone(model, venv, demos, epochs=args.bc_epochs, seed=args.seed)
     print(
         f"behaviour cloning: {args.bc_episodes} teacher episodes ({demos.success_rate:.0%} "
         f"successful, {len(demos)} frames), action NLL {report.policy_nll[-1]:.3f}, "
         f"policy std {report.action_std[-1]:.3f}"
     )
-    return {
+    record = {
         "episodes": args.bc_episodes,
         "epochs": args.bc_epochs,
         "frames": len(demos),
@@ -465,6 +468,36 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
         "final_value_mse": report.value_mse[-1],
         "final_action_std": report.action_std[-1],
     }
+    if args.dagger_rounds:
+        demos, rounds = dagger(
+            model,
+            venv,
+            env,
+            teacher,
+            demos,
+            args.dagger_rounds,
+            args.dagger_episodes,
+            first + args.bc_episodes,
+            bound,
+            epochs=args.dagger_epochs,
+            reset_teacher=teacher.reset,
+            sync_teacher=lambda: teacher.sync_target(env),
+            seed=args.seed,
+        )
+        for r in rounds:
+            print(
+                f"DAgger round {r.round}: the policy succeeded in {r.policy_success_rate:.0%} "
+                f"of {len(r.seeds)} training episodes; refitted on {r.frames} frames"
+            )
+        record["dagger"] = [
+            {k: v for k, v in dataclasses.asdict(r).items() if k != "seeds"} for r in rounds
+        ]
+        record["dagger_episodes"], record["dagger_epochs"] = (
+            args.dagger_episodes,
+            args.dagger_epochs,
+        )
+    env.close()
+    return record
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -571,6 +604,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--bc-epochs", type=int, default=30, help="passes over the demonstrations (--bc-episodes)"
     )
+    parser.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=0,
+        metavar="R",
+        help="after --bc-episodes, R rounds of DAgger: the cloned policy's mean action drives "
+        "--dagger-episodes episodes, the scripted baseline labels their frames, and the "
+        "policy is fitted again on all frames so far (default 0)",
+    )
+    parser.add_argument("--dagger-episodes", type=int, default=200, help="episodes per round")
+    parser.add_argument("--dagger-epochs", type=int, default=10, help="passes per round")
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -588,6 +632,15 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
     if args.bc_episodes < 0 or args.bc_epochs < 1:
         parser.error("--bc-episodes must be at least 0 and --bc-epochs at least 1")
+    if args.dagger_rounds < 0 or args.dagger_episodes < 1 or args.dagger_epochs < 1:
+        parser.error("--dagger-rounds must be at least 0, --dagger-episodes/-epochs at least 1")
+    if args.dagger_rounds and not args.bc_episodes:
+        parser.error("--dagger-rounds refines a cloned policy: it needs --bc-episodes")
+    if args.bc_episodes + args.dagger_rounds * args.dagger_episodes > DEMO_SEEDS_PER_TRAINING_SEED:
+        parser.error(
+            f"--bc-episodes + --dagger-rounds x --dagger-episodes must be at most "
+            f"{DEMO_SEEDS_PER_TRAINING_SEED} (the demonstration seeds of one training seed)"
+        )
     if args.bc_episodes and args.recurrent:
         parser.error("--bc-episodes warm-starts the feed-forward policy; not with --recurrent")
     if args.bc_episodes and args.eval_only:
@@ -704,6 +757,7 @@ def main(argv: list[str] | None = None) -> dict:
         recurrent=args.recurrent,
         task_config=args.task_config,
         bc_episodes=args.bc_episodes,
+        dagger_rounds=args.dagger_rounds,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

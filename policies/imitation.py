@@ -89,8 +89,14 @@ def collect_demonstrations(
     action_scale: float | np.ndarray = 1.0,
     reset_teacher: Callable[[], None] | None = None,
     progress: bool = True,
+    actor: Callable[[dict], np.ndarray] | None = None,
+    sync_teacher: Callable[[], None] | None = None,
 ) -> Demonstrations:
     """Run ``teacher`` for one episode per seed in ``env`` and record the agent's view.
+
+    With an ``actor`` (DAgger) the actor's actions are executed and the teacher only labels
+    the frames the actor leads it to: the demonstrations then hold the teacher's answer in
+    the states the agent itself reaches, which teacher-driven episodes never show it.
 
     Parameters
     ----------
@@ -108,6 +114,13 @@ def collect_demonstrations(
         Called before each episode (e.g. ``policy.reset``); None: nothing.
     progress:
         Show a progress bar.
+    actor:
+        ``actor(obs) -> action`` in the agent's units, executed instead of the teacher's
+        (e.g. the cloned policy's mean action); None: the teacher acts.
+    sync_teacher:
+        Called after each reset and step, before the teacher labels the frame (e.g. a
+        scripted controller's :meth:`~policies.scripted._TargetPolicy.sync_target`, so that
+        its integrated target is the one the actor's actions moved); None: nothing.
     """
     space = env.action_space
     if not isinstance(space, gym.spaces.Box):
@@ -129,11 +142,14 @@ def collect_demonstrations(
         obs, info = env.reset(seed=int(seed))
         done = False
         while not done:
+            if sync_teacher is not None:
+                sync_teacher()
             action = np.asarray(teacher(obs, info), dtype=np.float64) / scale
             action = np.clip(action, space.low, space.high).astype(space.dtype)
             for key in frames:
                 frames[key].append(np.asarray(obs[key]))
-            obs, reward, terminated, truncated, info = env.step(action)
+            executed = action if actor is None else np.asarray(actor(obs), dtype=space.dtype)
+            obs, reward, terminated, truncated, info = env.step(executed)
             done = bool(terminated or truncated)
             actions.append(action)
             rewards.append(float(reward))
@@ -148,6 +164,24 @@ def collect_demonstrations(
         terminated=np.asarray(terminals),
         successes=successes,
         seeds=[int(s) for s in seeds],
+    )
+
+
+def merge(parts: Sequence[Demonstrations]) -> Demonstrations:
+    """One set of demonstrations holding all frames of ``parts``, in order."""
+    if not parts:
+        raise ValueError("merge needs at least one set of demonstrations")
+    keys = set(parts[0].obs)
+    if any(set(p.obs) != keys for p in parts):
+        raise ValueError("merge: the demonstrations have different observation keys")
+    return Demonstrations(
+        obs={k: np.concatenate([p.obs[k] for p in parts]) for k in parts[0].obs},
+        actions=np.concatenate([p.actions for p in parts]),
+        rewards=np.concatenate([p.rewards for p in parts]),
+        episode_ends=np.concatenate([p.episode_ends for p in parts]),
+        terminated=np.concatenate([p.terminated for p in parts]),
+        successes=[s for p in parts for s in p.successes],
+        seeds=[s for p in parts for s in p.seeds],
     )
 
 
@@ -189,14 +223,16 @@ def behaviour_clone(
     value_weight: float = 0.5,
     seed: int = 0,
     progress: bool = True,
+    fit_normalization: bool = True,
 ) -> CloneReport:
     """Fit ``model``'s policy to the demonstrations (in ``venv``'s normalization).
 
     The loss per batch is the negative log-likelihood of the teacher's actions under the
     policy's Gaussian plus ``value_weight`` times the squared error of the value head
     against the discounted returns-to-go (``model.gamma``, scaled as VecNormalize scales
-    rewards). Calls :func:`fit_normalizer` first. A fresh Adam optimizer is used, so PPO's
-    own optimizer state is untouched.
+    rewards). Calls :func:`fit_normalizer` first unless ``fit_normalization`` is False
+    (later DAgger rounds keep the scale the policy was first fitted in). A fresh Adam
+    optimizer is used, so PPO's own optimizer state is untouched.
 
     Raises
     ------
@@ -218,7 +254,8 @@ def behaviour_clone(
         )
     if epochs < 1 or batch_size < 1:
         raise ValueError(f"epochs and batch_size must be at least 1, got {epochs}, {batch_size}")
-    fit_normalizer(venv, demos, model.gamma)
+    if fit_normalization:
+        fit_normalizer(venv, demos, model.gamma)
     obs = venv.normalize_obs({k: demos.obs[k] for k in space.spaces})
     returns = demos.returns_to_go(model.gamma)
     if venv.norm_reward:
@@ -254,3 +291,68 @@ def behaviour_clone(
         report.action_std.append(torch.exp(policy.log_std.detach()).mean().item())
     policy.set_training_mode(False)
     return report
+
+
+@dataclass
+class DaggerRound:
+    """One round of :func:`dagger`: how the policy did in the episodes it drove (training
+    seeds), and the fit on all demonstrations so far."""
+
+    round: int
+    seeds: list[int]
+    policy_success_rate: float
+    frames: int
+    final_policy_nll: float
+
+
+def dagger(
+    model: PPO,
+    venv: VecNormalize,
+    env: gym.Env,
+    teacher: Teacher,
+    demos: Demonstrations,
+    rounds: int,
+    episodes: int,
+    first_seed: int,
+    action_scale: float | np.ndarray = 1.0,
+    epochs: int = 10,
+    reset_teacher: Callable[[], None] | None = None,
+    sync_teacher: Callable[[], None] | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[Demonstrations, list[DaggerRound]]:
+    """DAgger (Ross et al., 2011) after :func:`behaviour_clone`: ``rounds`` times, let the
+    cloned policy's mean action drive ``episodes`` episodes while the teacher labels their
+    frames, add them to the demonstrations and fit the policy again on all of them.
+
+    Episode ``i`` of round ``r`` (from 0) resets with seed ``first_seed + r * episodes + i``;
+    pass training seeds. The normalization stays as the first fit set it. Returns the
+    demonstrations with all rounds added and a report per round.
+    """
+    if rounds < 0 or episodes < 1:
+        raise ValueError(f"dagger needs rounds >= 0 and episodes >= 1, got {rounds}, {episodes}")
+
+    def actor(obs: dict) -> np.ndarray:
+        action, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        return action
+
+    log = []
+    for r in range(rounds):
+        seeds = [first_seed + r * episodes + i for i in range(episodes)]
+        driven = collect_demonstrations(
+            env, teacher, seeds, action_scale, reset_teacher, progress, actor, sync_teacher
+        )
+        demos = merge([demos, driven])
+        report = behaviour_clone(
+            model,
+            venv,
+            demos,
+            epochs=epochs,
+            seed=seed + r + 1,
+            progress=progress,
+            fit_normalization=False,
+        )
+        log.append(
+            DaggerRound(r + 1, seeds, driven.success_rate, len(demos), report.policy_nll[-1])
+        )
+    return demos, log

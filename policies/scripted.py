@@ -66,6 +66,13 @@ class _TargetPolicy:
     target: np.ndarray | None
     max_step: float
 
+    def sync_target(self, env) -> None:
+        """Take ``env``'s commanded EE target as its own: when another policy acts and this
+        one only labels the frames (DAgger, :mod:`policies.imitation`), the target moved
+        by the other's actions, not by this one's."""
+        base = env.unwrapped
+        self.target = base.controller.target_pos(base.data).astype(float)
+
     def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
         delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))
         delta = np.clip(delta, -self.max_step, self.max_step)

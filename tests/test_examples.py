@@ -191,15 +191,20 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
         (["--timesteps", "0"], "0 only with --bc-episodes"),
         (["--bc-episodes", "-1"], "--bc-episodes must be at least 0"),
         (["--task", "ContactPanda-v0", "--bc-episodes", "2"], "no scripted baseline"),
+        (["--dagger-rounds", "1"], "it needs --bc-episodes"),
+        (["--bc-episodes", "9000", "--dagger-rounds", "6"], "must be at most 10000"),
     ):
         with pytest.raises(SystemExit):
             train_ppo.main([*bad, *base, "--out", str(tmp_path / "bad")])
         assert message in capsys.readouterr().err
+    dagger = ["--dagger-rounds", "2", "--dagger-episodes", "1", "--dagger-epochs", "1"]
     result = train_ppo.main(
-        ["--bc-episodes", "2", "--bc-epochs", "3", "--timesteps", "0", *base, *out]
+        ["--bc-episodes", "2", "--bc-epochs", "3", "--timesteps", "0", *dagger, *base, *out]
     )
     bc = result["bc"]
     assert result["bc_episodes"] == 2 and bc["episodes"] == 2 and bc["epochs"] == 3
+    assert result["dagger_rounds"] == 2 and [r["round"] for r in bc["dagger"]] == [1, 2]
+    assert bc["dagger"][0]["frames"] > bc["frames"]  # the policy-driven episode was added
     assert 0 < bc["frames"] and 0.0 <= bc["teacher_success_rate"] <= 1.0
     assert bc["final_policy_nll"] < bc["first_epoch_policy_nll"]
     assert json.loads((tmp_path / "eval.json").read_text())["bc"] == bc

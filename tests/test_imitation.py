@@ -14,7 +14,9 @@ from policies.imitation import (
     Demonstrations,
     behaviour_clone,
     collect_demonstrations,
+    dagger,
     fit_normalizer,
+    merge,
 )
 
 
@@ -137,3 +139,48 @@ def test_behaviour_clone_rejects_mismatched_demonstrations():
     demos.actions = demos.actions[:, :1]
     with pytest.raises(ValueError, match="action space"):
         behaviour_clone(model, venv, demos, progress=False)
+
+
+def test_an_actor_drives_the_episode_and_the_teacher_labels_its_frames():
+    synced = []
+    demos = collect_demonstrations(
+        DriftEnv(length=4),
+        teacher,
+        [7],
+        0.1,
+        progress=False,
+        actor=lambda obs: np.ones(2, np.float32),
+        sync_teacher=lambda: synced.append(True),
+    )
+    pos = demos.obs["pos"]
+    np.testing.assert_allclose(np.diff(pos, axis=0), 0.1, atol=1e-5)  # the actor's +1 steps
+    # The labels are the teacher's answers in those states, not the executed actions.
+    np.testing.assert_allclose(demos.actions, np.clip(-5.0 * (pos - 5.0), -1, 1), atol=1e-4)
+    assert len(synced) == len(demos) == 4
+
+
+def test_merge_keeps_every_frame_in_order():
+    a = collect_demonstrations(DriftEnv(length=3), teacher, [0], 0.1, progress=False)
+    b = collect_demonstrations(DriftEnv(length=2), teacher, [1], 0.1, progress=False)
+    both = merge([a, b])
+    assert len(both) == 5 and both.seeds == [0, 1]
+    np.testing.assert_array_equal(both.obs["pos"][3:], b.obs["pos"])
+    assert both.episode_ends.tolist() == [False, False, True, False, True]
+    with pytest.raises(ValueError, match="at least one"):
+        merge([])
+
+
+def test_dagger_adds_the_policy_driven_episodes_and_fits_again():
+    demos = collect_demonstrations(DriftEnv(), teacher, range(20), 0.1, progress=False)
+    model, venv = _model()
+    behaviour_clone(model, venv, demos, epochs=5, batch_size=32, progress=False)
+    mean_before = venv.obs_rms["pos"].mean.copy()
+    grown, log = dagger(
+        model, venv, DriftEnv(), teacher, demos, 2, 10, 100, 0.1, epochs=5, progress=False
+    )
+    assert [r.round for r in log] == [1, 2]
+    assert log[0].seeds == list(range(100, 110)) and log[1].seeds == list(range(110, 120))
+    assert len(grown) == len(demos) + 2 * 10 * 5 == log[-1].frames
+    np.testing.assert_array_equal(venv.obs_rms["pos"].mean, mean_before)  # scale kept
+    with pytest.raises(ValueError, match="rounds >= 0 and episodes >= 1"):
+        dagger(model, venv, DriftEnv(), teacher, demos, 1, 0, 0, progress=False)
