@@ -418,6 +418,9 @@ def evaluate_saved(args, out: Path) -> dict:
         "bc_episodes",
         "dagger_rounds",
         "bc",
+        "learning_rate",
+        "target_kl",
+        "init_from",
     )
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
@@ -498,6 +501,101 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
         )
     env.close()
     return record
+
+
+#: Settings an agent's observations or network depend on: ``--init-from`` needs the same.
+AGENT_SETTINGS = (
+    "task",
+    "contact",
+    "model_map",
+    "model_weights",
+    "image_size",
+    "heatmap_crop",
+    "observe_target",
+    "frame_stack",
+    "contact_memory",
+    "recurrent",
+    "task_config",
+)
+
+
+def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
+    """A fresh PPO (or RecurrentPPO) agent on ``venv``, wrapped in a new VecNormalize."""
+    venv = VecNormalize(venv, norm_obs_keys=vector_keys(venv.observation_space), gamma=0.98)
+    policy_kwargs = {
+        "log_std_init": -0.5,
+        "features_extractor_class": ContactFeaturesExtractor,
+        # Named, not judged from shapes: 8+ stacked frames of a vector look like a map.
+        "features_extractor_kwargs": {
+            "map_keys": tuple(k for k in MAP_KEYS if k in venv.observation_space.spaces)
+        },
+        "net_arch": {"pi": [128, 128], "vf": [128, 128]},
+    }
+    if args.recurrent:
+        policy_kwargs["lstm_hidden_size"] = 128
+    algorithm, policy = (
+        (RecurrentPPO, "MultiInputLstmPolicy") if args.recurrent else (PPO, "MultiInputPolicy")
+    )
+    model = algorithm(
+        policy,
+        venv,
+        n_steps=512,
+        batch_size=256,
+        n_epochs=10,
+        learning_rate=args.learning_rate,
+        target_kl=args.target_kl,
+        gamma=0.98,
+        ent_coef=0.0,
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=str(out / "tb"),
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+    return model, venv
+
+
+def check_init_from(init: Path, args) -> None:
+    """``--init-from``: that the agent saved in ``init`` was trained with the observations
+    and network of this run (``AGENT_SETTINGS``); ``ValueError`` naming the one that
+    differs, ``FileNotFoundError`` without a saved agent there."""
+    for name in ("model.zip", "vecnormalize.pkl", "eval.json"):
+        if not (init / name).is_file():
+            raise FileNotFoundError(f"--init-from needs {init / name} from a training run")
+    record = json.loads((init / "eval.json").read_text())
+    for key in AGENT_SETTINGS:
+        if key in ("model_map", "model_weights") and args.contact != "model":
+            continue
+        mine, theirs = getattr(args, key), record.get(key, TRAINING_DEFAULTS.get(key))
+        if key in ("observe_target", "contact_memory", "recurrent"):
+            theirs = bool(theirs)
+        elif key == "frame_stack":
+            theirs = int(theirs or 1)
+        elif key == "task_config":
+            mine, theirs = dict(mine or {}), dict(theirs or {})
+        elif isinstance(mine, tuple | list):
+            mine, theirs = list(mine), None if theirs is None else list(theirs)
+        if mine != theirs:
+            raise ValueError(
+                f"--init-from {init}: that agent was trained with {key}={theirs!r}, this run "
+                f"has {key}={mine!r}; its observations or network would not match"
+            )
+
+
+def continue_from(init: Path, venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
+    """``--init-from``: the agent saved in ``init`` (its weights and normalization, checked
+    by :func:`check_init_from`) on ``venv``, to train on with this run's learning rate,
+    ``target_kl`` and seed."""
+    stats = VecNormalize.load(str(init / "vecnormalize.pkl"), venv)
+    stats.training, stats.norm_reward = True, True
+    algorithm = RecurrentPPO if args.recurrent else PPO
+    model = algorithm.load(
+        init / "model.zip", env=stats, device="cpu", tensorboard_log=str(out / "tb")
+    )
+    model.learning_rate, model.target_kl = args.learning_rate, args.target_kl
+    model._setup_lr_schedule()  # the optimizer's rate is read from this schedule
+    model.set_random_seed(args.seed)
+    return model, stats
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -615,6 +713,26 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--dagger-episodes", type=int, default=200, help="episodes per round")
     parser.add_argument("--dagger-epochs", type=int, default=10, help="passes per round")
+    parser.add_argument(
+        "--learning-rate", type=float, default=3e-4, help="PPO's Adam step size (default 3e-4)"
+    )
+    parser.add_argument(
+        "--target-kl",
+        type=float,
+        default=None,
+        help="stop an update's epochs once the policy's approximate KL divergence from the "
+        "rollout's passes 1.5x this (SB3's target_kl; default None: no limit); keeps a "
+        "warm-started policy from being torn from what it was fitted to",
+    )
+    parser.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="train on from the agent saved in DIR (model.zip, vecnormalize.pkl, eval.json; "
+        "e.g. a --bc-episodes --timesteps 0 run) instead of a fresh one; it must have been "
+        "trained with the same task, contact source and observation options",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -643,6 +761,13 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.bc_episodes and args.recurrent:
         parser.error("--bc-episodes warm-starts the feed-forward policy; not with --recurrent")
+    if args.init_from is not None and (args.bc_episodes or args.eval_only):
+        parser.error(
+            "--init-from starts training from a saved agent: not with --bc-episodes "
+            "(which starts from the scripted baseline) or --eval-only"
+        )
+    if args.learning_rate <= 0 or (args.target_kl is not None and args.target_kl <= 0):
+        parser.error("--learning-rate and --target-kl must be positive")
     if args.bc_episodes and args.eval_only:
         parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
     if args.timesteps < 0 or (args.timesteps == 0 and not args.bc_episodes):
@@ -687,6 +812,11 @@ def main(argv: list[str] | None = None) -> dict:
             env_from_args(args).close()
         except ValueError as err:
             parser.error(str(err))
+    if args.init_from is not None:
+        try:
+            check_init_from(args.init_from, args)
+        except (ValueError, FileNotFoundError) as err:
+            parser.error(str(err))
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
     venv = make_vec_env(
         lambda: env_from_args(args),
@@ -695,36 +825,10 @@ def main(argv: list[str] | None = None) -> dict:
         vec_env_cls=vec_cls,
         vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
     )
-    venv = VecNormalize(venv, norm_obs_keys=vector_keys(venv.observation_space), gamma=0.98)
-    policy_kwargs = {
-        "log_std_init": -0.5,
-        "features_extractor_class": ContactFeaturesExtractor,
-        # Named, not judged from shapes: 8+ stacked frames of a vector look like a map.
-        "features_extractor_kwargs": {
-            "map_keys": tuple(k for k in MAP_KEYS if k in venv.observation_space.spaces)
-        },
-        "net_arch": {"pi": [128, 128], "vf": [128, 128]},
-    }
-    if args.recurrent:
-        policy_kwargs["lstm_hidden_size"] = 128
-    algorithm, policy = (
-        (RecurrentPPO, "MultiInputLstmPolicy") if args.recurrent else (PPO, "MultiInputPolicy")
-    )
-    model = algorithm(
-        policy,
-        venv,
-        n_steps=512,
-        batch_size=256,
-        n_epochs=10,
-        learning_rate=3e-4,
-        gamma=0.98,
-        ent_coef=0.0,
-        policy_kwargs=policy_kwargs,
-        tensorboard_log=str(out / "tb"),
-        seed=args.seed,
-        device="cpu",
-        verbose=0,
-    )
+    if args.init_from is not None:
+        model, venv = continue_from(args.init_from, venv, args, out)
+    else:
+        model, venv = new_agent(venv, args, out)
     t0 = time.perf_counter()
     clone = warm_start(model, venv, args) if args.bc_episodes else None
     clone_s = time.perf_counter() - t0
@@ -758,6 +862,9 @@ def main(argv: list[str] | None = None) -> dict:
         task_config=args.task_config,
         bc_episodes=args.bc_episodes,
         dagger_rounds=args.dagger_rounds,
+        learning_rate=args.learning_rate,
+        target_kl=args.target_kl,
+        init_from=None if args.init_from is None else str(args.init_from),
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

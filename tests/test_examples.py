@@ -215,6 +215,40 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
     assert again["successes_mean_action"] == result["successes_mean_action"]
 
 
+def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path, capsys):
+    first, second = tmp_path / "first", tmp_path / "second"
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    train_ppo.main([*base, "--out", str(first)])
+    for bad, message in (
+        (["--observe-target"], "trained with observe_target=False"),
+        (["--contact", "none"], "trained with contact='ground_truth'"),
+        (["--bc-episodes", "1"], "not with --bc-episodes"),
+    ):
+        with pytest.raises(SystemExit):
+            train_ppo.main([*base, *bad, "--init-from", str(first), "--out", str(second)])
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_ppo.main([*base, "--init-from", str(tmp_path / "nothing"), "--out", str(second)])
+    assert "--init-from needs" in capsys.readouterr().err
+    result = train_ppo.main(
+        [*base, "--init-from", str(first), "--learning-rate", "1e-5", "--target-kl", "0.01"]
+        + ["--out", str(second)]
+    )
+    assert result["init_from"] == str(first) and result["learning_rate"] == 1e-5
+    assert result["target_kl"] == 0.01
+    loaded = PPO.load(second / "model.zip", device="cpu")
+    assert loaded.target_kl == 0.01 and loaded.lr_schedule(1.0) == pytest.approx(1e-5)
+    # The normalization went on from the first run's (one more rollout of n_steps=512
+    # frames), not from scratch.
+    counts = [
+        VecNormalize.load(str(d / "vecnormalize.pkl"), DummyVecEnv([_book_env]))
+        .obs_rms["proprio"]
+        .count
+        for d in (first, second)
+    ]
+    assert counts[1] - counts[0] == pytest.approx(512, abs=2) and counts[0] > 500
+
+
 def _book_env():
     return train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160))
 
