@@ -450,11 +450,17 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
     other ``--contact`` sources clone the same episodes and differ only in what they see.
     """
     env = env_from_args(args)
-    teacher = SCRIPTED_POLICIES[args.task].for_env(env)
+    scripted = SCRIPTED_POLICIES[args.task].for_env(env)
+    if args.frame_stack > 1:
+        # The scripted baseline acts on the current frame: the newest of the stack.
+        def teacher(obs: dict, info: dict) -> np.ndarray:
+            return scripted({k: v[-1] for k, v in obs.items()}, info)
+    else:
+        teacher = scripted
     first = DEMO_SEED_BASE + DEMO_SEEDS_PER_TRAINING_SEED * args.seed
     seeds = [first + i for i in range(args.bc_episodes)]
     bound = env.unwrapped.action_space.high
-    demos = collect_demonstrations(env, teacher, seeds, bound, reset_teacher=teacher.reset)
+    demos = collect_demonstrations(env, teacher, seeds, bound, reset_teacher=scripted.reset)
     report = behaviour_clone(model, venv, demos, epochs=args.bc_epochs, seed=args.seed)
     print(
         f"behaviour cloning: {args.bc_episodes} teacher episodes ({demos.success_rate:.0%} "
@@ -483,8 +489,8 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
             first + args.bc_episodes,
             bound,
             epochs=args.dagger_epochs,
-            reset_teacher=teacher.reset,
-            sync_teacher=lambda: teacher.sync_target(env),
+            reset_teacher=scripted.reset,
+            sync_teacher=lambda: scripted.sync_target(env),
             seed=args.seed,
         )
         for r in rounds:

@@ -213,6 +213,12 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
     assert stats.obs_rms["proprio"].count >= bc["frames"]
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
     assert again["successes_mean_action"] == result["successes_mean_action"]
+    # With stacked frames the scripted teacher acts on the newest; the agent sees the stack.
+    stacked = train_ppo.main(
+        ["--bc-episodes", "1", "--bc-epochs", "1", "--timesteps", "0", "--frame-stack", "2"]
+        + [*base, "--out", str(tmp_path / "stacked")]
+    )
+    assert stacked["frame_stack"] == 2 and stacked["bc"]["frames"] > 0
 
 
 def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path, capsys):
