@@ -4,6 +4,8 @@
     python examples/train_ppo.py --contact none --timesteps 40000
     python examples/train_ppo.py --task ToolPoke-v0 --contact ground_truth   # contact decides
     python examples/train_ppo.py --task ToolPush-v0 --contact model
+    python examples/train_ppo.py --task BookInsertionNoSlide-v0 --bc-episodes 1000 \
+        --learning-rate 3e-5 --target-kl 0.02 --timesteps 100000    # warm start by cloning
 
 ``--contact`` chooses what the agent sees besides proprioception and the task observation:
 ``none``; ``ground_truth`` (the simulator's contacts as a heatmap crop and top-K points);
@@ -706,7 +708,10 @@ def main(argv: list[str] | None = None) -> dict:
         "start; not with --recurrent",
     )
     parser.add_argument(
-        "--bc-epochs", type=int, default=30, help="passes over the demonstrations (--bc-episodes)"
+        "--bc-epochs",
+        type=int,
+        default=30,
+        help="passes over the demonstrations (--bc-episodes; default %(default)s)",
     )
     parser.add_argument(
         "--dagger-rounds",
@@ -717,8 +722,18 @@ def main(argv: list[str] | None = None) -> dict:
         "--dagger-episodes episodes, the scripted baseline labels their frames, and the "
         "policy is fitted again on all frames so far (default 0)",
     )
-    parser.add_argument("--dagger-episodes", type=int, default=200, help="episodes per round")
-    parser.add_argument("--dagger-epochs", type=int, default=10, help="passes per round")
+    parser.add_argument(
+        "--dagger-episodes",
+        type=int,
+        default=200,
+        help="episodes per DAgger round (default %(default)s)",
+    )
+    parser.add_argument(
+        "--dagger-epochs",
+        type=int,
+        default=10,
+        help="passes over all frames per DAgger round (default %(default)s)",
+    )
     parser.add_argument(
         "--learning-rate", type=float, default=3e-4, help="PPO's Adam step size (default 3e-4)"
     )
