@@ -186,7 +186,8 @@ def merge(parts: Sequence[Demonstrations]) -> Demonstrations:
 
 
 def fit_normalizer(venv: VecNormalize, demos: Demonstrations, gamma: float) -> None:
-    """Set ``venv``'s observation and return statistics from the demonstrations.
+    """Update ``venv``'s observation and return statistics with the demonstrations (on a
+    fresh VecNormalize, whose counts are ~0, that sets them).
 
     PPO then starts with the scale the cloned policy was fitted in, and VecNormalize's
     running update goes on from there. The return statistics follow VecNormalize's own
