@@ -65,6 +65,24 @@ TRAINING_DEFAULTS = {
 }
 
 
+#: Settings an agent's observations or network depend on: ``--init-from`` needs the same.
+AGENT_SETTINGS = (
+    "task",
+    "contact",
+    "model_map",
+    "model_weights",
+    "image_size",
+    "heatmap_crop",
+    "observe_target",
+    "frame_stack",
+    "contact_memory",
+    "recurrent",
+    "task_config",
+)
+#: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
+SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
+
+
 def parse_task_config(items: list[str] | None) -> dict[str, str]:
     """``["slide_weight=0", ...]`` (``--task-config``) as ``{"slide_weight": "0", ...}``."""
     out: dict[str, str] = {}
@@ -406,17 +424,12 @@ def evaluate_saved(args, out: Path) -> dict:
     mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
     result["success_rate_mean_action"] = mean_action["success_rate"]
     result["successes_mean_action"] = mean_action["successes"]
-    keep = (
+    # What the training recorded of the agent and its run; task and contact source are this
+    # evaluation's own (set below).
+    keep = tuple(k for k in AGENT_SETTINGS if k not in SOURCE_SETTINGS) + (
         "timesteps",
         "n_envs",
         "train_seconds",
-        "image_size",
-        "heatmap_crop",
-        "observe_target",
-        "frame_stack",
-        "contact_memory",
-        "recurrent",
-        "task_config",
         "bc_episodes",
         "dagger_rounds",
         "bc",
@@ -509,22 +522,6 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
         )
     env.close()
     return record
-
-
-#: Settings an agent's observations or network depend on: ``--init-from`` needs the same.
-AGENT_SETTINGS = (
-    "task",
-    "contact",
-    "model_map",
-    "model_weights",
-    "image_size",
-    "heatmap_crop",
-    "observe_target",
-    "frame_stack",
-    "contact_memory",
-    "recurrent",
-    "task_config",
-)
 
 
 def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
