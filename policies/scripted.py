@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -144,6 +144,23 @@ class BookPolicyConfig:
         down (m).
     max_reads:
         Touches read before the policy falls back on the sweep search.
+    probe_step:
+        ``read_edge``: when a touch shows no edge (the book set down on a neighbour's top),
+        lift it and set it down again this far to one side of the first touch, then as far
+        to the other, then twice as far..., reading each touch (m; 0: sweep instead). The
+        book's bottom then overlaps the gap at some probe whenever the step is below the
+        book's thickness plus the gap's width, and the book does not slide on the row.
+    max_probes:
+        Probes (``probe_step``) before the policy falls back on the sweep search.
+    feel_frames:
+        ``read_edge``: frames of a touch whose contacts are pooled before it is read (the
+        book keeps pressing meanwhile; 1 reads the first frame alone).
+    edge_margin:
+        ``read_edge``: the book is set down with its side this far past the felt edge,
+        into the gap (m; up to half the smallest clearance).
+    max_lift:
+        The EE target rises at most this far above the felt row top to lift the book off
+        it before moving over an aim (the EE sags below its target under the book), m.
     """
 
     hover: float = 0.02
@@ -166,7 +183,12 @@ class BookPolicyConfig:
     aim_lift: float = 0.004
     aim_speed: float = 0.01
     aim_tol: float = 0.001
-    max_reads: int = 3
+    max_reads: int = 6
+    probe_step: float = 0.03
+    max_probes: int = 4
+    max_lift: float = 0.04
+    edge_margin: float = 0.0015
+    feel_frames: int = 3
 
 
 class BookInsertionPolicy(_TargetPolicy):
@@ -176,10 +198,11 @@ class BookInsertionPolicy(_TargetPolicy):
        the row;
     2. *descend* slowly until the book touches the row's top (contact points at the row's
        top height; or, without contacts, the EE stalling above its target);
-    3. *aim* (``read_edge``, with contacts): where the book is supported says where the
-       gap's edge is and on which side the gap lies (:meth:`gap_from_touch`); lift the
-       book just off the row, move it over the gap and set it down, reading again if it
-       lands on the row;
+    3. *feel* and *aim* (``read_edge``, with contacts): pooled over ``feel_frames``, where
+       the book is supported says where the gap's edge is and on which side the gap lies
+       (:meth:`gap_from_touch`); lift the book off the row, move it beside the edge and
+       set it down, reading again if it lands on the row. A touch that shows no edge (the
+       book on a neighbour's top) sends it ``probe_step`` to one side, then to the other;
     4. *search* (when no touch showed an edge, or without contacts): keep a light press on
        the row and slide along y in a sweep of growing half-width about the estimate; the
        book drops when it passes over the gap;
@@ -237,6 +260,11 @@ class BookInsertionPolicy(_TargetPolicy):
         self.aim = 0.0  # y of the gap centre read from a touch (read_edge)
         self.aim_reached = False
         self.reads = 0
+        self.probes = 0
+        self.lift_z = 0.0  # EE target height while moving over an aim (read_edge)
+        self.solid: list[tuple[float, float]] = []  # y spans of the row felt under the bottom
+        self._felt: list[np.ndarray] = []  # contact y minus bottom y, per frame of a touch
+        self.probe_origin: float | None = None  # y of the bottom's centre at the first touch
 
     def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
         """Action for this frame from the observation and the (N, 3) contact points."""
@@ -269,13 +297,40 @@ class BookInsertionPolicy(_TargetPolicy):
             self.sweep_center = gap_y
             self.sweep_half = cfg.search_step
             if touching:
-                self._read_gap(obs, ee, contacts)
+                self._feel()
+        if self.phase == "feel":
+            # Pool the touch over a few frames: a book resting on the row rocks, and MuJoCo
+            # reports contacts at one end of the supported span or at the other.
+            quat = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_quat"]], float)
+            bottom_y = float(self._bottom_centre(ee, quat)[1])
+            on_top = contacts[np.abs(contacts[:, 2] - top) < cfg.contact_band]
+            self._felt.append(on_top[:, 1] - bottom_y)
+            if len(self._felt) < cfg.feel_frames:
+                goal = np.array([gap_x, self.target[1], min(self.surface_z, ee[2]) - cfg.press])
+                return self._move_to(goal, np.array([0.002, 0.0, cfg.descend_speed]))
+            felt_y = np.concatenate(self._felt) + bottom_y
+            felt = np.column_stack([np.full_like(felt_y, gap_x), felt_y, np.full_like(felt_y, top)])
+            self.phase = "search"
+            self._read_gap(obs, ee, felt)
         if self.phase == "aim":
             if not self.aim_reached and abs(ee[1] - self.aim) > cfg.aim_tol:
                 # Lifted off the row: sliding would drag the book behind its target.
-                goal = np.array([gap_x, self.aim, self.surface_z + cfg.aim_lift])
-                speed = np.array([0.002, cfg.aim_speed, cfg.descend_speed])
+                # Lift first: moving along y while the book still touches the row drags it.
+                # The EE sags below its target under the book's weight, so the target
+                # rises on until the EE is up (a light touch reports no contact).
+                lifted = ee[2] > self.surface_z + cfg.aim_lift / 2.0
+                if not lifted:
+                    ceiling = self.surface_z + cfg.max_lift
+                    self.lift_z = min(max(self.lift_z, self.target[2] + self.max_step), ceiling)
+                else:  # up: hold the target where it lifted the book, no higher
+                    self.lift_z = min(self.lift_z, float(self.target[2]))
+                goal = np.array([gap_x, self.aim, self.lift_z])
+                lateral = cfg.aim_speed if lifted and not touching else 0.0
+                speed = np.array([0.002, lateral, self.max_step])
                 return self._move_to(goal, speed)
+            if not self.aim_reached:
+                # Over the aim: set the book down from where it is, not from the lift.
+                self.target[2] = min(self.target[2], ee[2])
             self.aim_reached = True
             landed = touching and bottom_z > top - cfg.aim_lift
             if landed and ee[2] - self.target[2] > cfg.aim_lift:
@@ -283,7 +338,8 @@ class BookInsertionPolicy(_TargetPolicy):
                 self.phase = "search"
                 self.surface_z = ee[2]
                 self.sweep_center = float(self.target[1])
-                self._read_gap(obs, ee, contacts)
+                self._feel()
+                return np.zeros(3, np.float32)  # hold; the touch is felt from next frame
             if self.phase == "aim":
                 goal = np.array([gap_x, self.aim, top - self.insert_depth + self.hang])
                 return self._move_to(goal, np.array([0.002, 0.002, cfg.descend_speed]))
@@ -313,6 +369,11 @@ class BookInsertionPolicy(_TargetPolicy):
         goal = np.array([*comply, top - self.insert_depth - 0.01 + self.hang])
         return self._move_to(goal, np.array([0.005, 0.005, cfg.insert_speed]))
 
+    def _feel(self) -> None:
+        """Start reading a touch (phase ``feel``), if touches are read at all."""
+        if self.cfg.read_edge and self.reads < self.cfg.max_reads:
+            self.phase, self._felt = "feel", []
+
     def _read_gap(self, obs: dict, ee: np.ndarray, contacts: np.ndarray) -> None:
         """``read_edge``: aim at the gap this touch shows (phase ``aim``), if it shows one."""
         if not self.cfg.read_edge or self.reads >= self.cfg.max_reads:
@@ -321,18 +382,38 @@ class BookInsertionPolicy(_TargetPolicy):
         _gap_x, gap_y, gap_w, top = (float(v) for v in obs["task"])
         quat = np.asarray(obs["proprio"][PROPRIO_SLICES["ee_quat"]], float)
         bottom_y = float(self._bottom_centre(ee, quat)[1])
-        aim = self.gap_from_touch(contacts, bottom_y, top, gap_y, gap_w)
+        aim = self.gap_from_touch(contacts, bottom_y, top, gap_y, gap_w, self.solid)
+        if aim is None:
+            half = self.book_size[1] / 2.0
+            self.solid.append((bottom_y - half, bottom_y + half))
+        if self.probe_origin is None:
+            self.probe_origin = bottom_y
+        if aim is None and self.cfg.probe_step > 0 and self.probes < self.cfg.max_probes:
+            # Alternate sides, one step further every second probe: +1, -1, +2, -2 steps.
+            self.probes += 1
+            reach = (self.probes + 1) // 2 * self.cfg.probe_step
+            aim = self.probe_origin + (reach if self.probes % 2 else -reach)
         if aim is not None:
             self.phase, self.aim, self.aim_reached = "aim", aim, False
+            # The target was pressed below the row: start the lift from the book's height.
+            self.target[2] = max(self.target[2], ee[2])
+            self.lift_z = self.surface_z + self.cfg.aim_lift
 
     def gap_from_touch(
-        self, contacts: np.ndarray, bottom_y: float, top: float, gap_y: float, gap_w: float
+        self,
+        contacts: np.ndarray,
+        bottom_y: float,
+        top: float,
+        gap_y: float,
+        gap_w: float,
+        solid: Sequence[tuple[float, float]] = (),
     ) -> float | None:
         """World y of the gap's centre from the contacts of a book set down on the row.
 
         ``bottom_y``: y of the centre of the book's bottom; ``gap_y``, ``gap_w``: the noisy
-        estimates of ``obs["task"]``. None when the contacts show no edge (none on the row's
-        top, or under both ends of the bottom)."""
+        estimates of ``obs["task"]``; ``solid``: (low, high) y spans where earlier touches
+        felt the row under the whole bottom (no gap there). None when the contacts show no
+        edge (none on the row's top, or under both ends of the bottom)."""
         on_top = contacts[np.abs(contacts[:, 2] - top) < self.cfg.contact_band]
         if len(on_top) == 0:
             return None
@@ -343,13 +424,24 @@ class BookInsertionPolicy(_TargetPolicy):
         at_plus, at_minus = hi > half - tol, lo < -half + tol
         if at_plus and at_minus:
             return None  # on a neighbour's top
+        # The book goes beside the felt edge, not to the gap's centre: the estimated width
+        # is noisier than a tight gap's clearance.
+        reach = half + self.cfg.edge_margin
         if at_plus:  # supported from the +y end to the edge at lo: the gap is on its -y side
-            return bottom_y + lo - gap_w / 2.0
+            return bottom_y + lo - reach
         if at_minus:
-            return bottom_y + hi + gap_w / 2.0
-        # The book pivots on the edge: the gap lies on one side of it, nearer the estimate.
+            return bottom_y + hi + reach
+        # The book pivots on the edge: the gap lies on one side of it, not where the row was
+        # felt solid, and nearer the estimate.
         edge = bottom_y + 0.5 * (lo + hi)
-        return min((edge - gap_w / 2.0, edge + gap_w / 2.0), key=lambda c: abs(c - gap_y))
+
+        def is_open(side: float) -> bool:
+            g_lo, g_hi = sorted((edge, edge + side * gap_w))
+            return all(min(b, g_hi) - max(a, g_lo) < tol for a, b in solid)
+
+        sides = [side for side in (-1.0, 1.0) if is_open(side)] or [-1.0, 1.0]
+        centre = min(sides, key=lambda side: abs(edge + side * gap_w / 2.0 - gap_y))
+        return edge + centre * reach
 
     def _bottom_centre(self, ee: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """World centre of the book's bottom face from the EE pose (the book hangs along EE z).

@@ -16,6 +16,7 @@ from contact_gym.envs.book_insertion import (
     BookInsertionConfig,
     BookInsertionEnv,
     default_env_config,
+    make_no_slide,
 )
 from contact_gym.envs.contact_panda import PROPRIO_SLICES, EnvConfig
 from contact_gym.envs.tool_poke import ToolPokeConfig, ToolPokeEnv
@@ -448,14 +449,19 @@ def test_book_policy_reads_the_gap_from_a_touch():
         pts = np.array([[0.55, bottom + y, top] for y in ys], float).reshape(-1, 3)
         return policy.gap_from_touch(pts, bottom, top, estimate, width)
 
+    reach = half + policy.cfg.edge_margin  # the book goes just past the felt edge
     # Supported from the +y end to an edge 5 mm right of the centre: the gap's +y edge is
-    # there, its centre half a width further to -y.
-    assert gap([0.005, half]) == pytest.approx(0.005 - width / 2)
-    assert gap([-half, -0.002]) == pytest.approx(-0.002 + width / 2)
-    assert gap([0.005, half], bottom=0.1) == pytest.approx(0.105 - width / 2)
-    # A lone pivot line: the gap lies on the side nearer the estimate.
-    assert gap([0.002], estimate=0.03) == pytest.approx(0.002 + width / 2)
-    assert gap([0.002], estimate=-0.03) == pytest.approx(0.002 - width / 2)
+    # there, the gap on its -y side.
+    assert gap([0.005, half]) == pytest.approx(0.005 - reach)
+    assert gap([-half, -0.002]) == pytest.approx(-0.002 + reach)
+    assert gap([0.005, half], bottom=0.1) == pytest.approx(0.105 - reach)
+    # A lone pivot line: the gap lies on the side nearer the estimate...
+    assert gap([0.002], estimate=0.03) == pytest.approx(0.002 + reach)
+    assert gap([0.002], estimate=-0.03) == pytest.approx(0.002 - reach)
+    # ... unless an earlier touch felt the row solid there.
+    pts = np.array([[0.55, 0.002, top]])
+    solid = [(0.004, 0.034)]
+    assert policy.gap_from_touch(pts, 0.0, top, 0.03, width, solid) == pytest.approx(0.002 - reach)
     # On a neighbour's top (both ends), nothing on the row, or contacts off the row's top.
     assert gap([-half, half]) is None
     assert gap([]) is None
@@ -702,3 +708,19 @@ def test_book_policy_bottom_centre_follows_the_ee_tilt():
     )
     bottom = policy._bottom_centre(ee, q)
     assert abs(abs(bottom[1]) - policy.hang * np.sin(0.1)) < 1e-9
+
+
+def test_book_policy_probes_beside_a_solid_touch():
+    """Set down on a neighbour's top (no edge felt), the policy lifts the book and sets it
+    down a step to the side instead of sliding it along the row, which NoSlide forbids."""
+    env = make_no_slide(**SMALL)
+    seed = 9  # the estimate is off by more than the gap's half width: the first touch is solid
+    policy = BookInsertionPolicy.for_env(env)
+    probed = run_episode(env, policy, seed)
+    assert policy.probes >= 1 and len(policy.solid) >= 1
+    assert probed["success"]
+    assert probed["info"]["slide"] < env.task_cfg.max_slide
+    sweep = BookInsertionPolicy.for_env(env, config=BookPolicyConfig(probe_step=0.0))
+    swept = run_episode(env, sweep, seed)
+    assert swept["info"]["slide"] > probed["info"]["slide"]
+    env.close()
