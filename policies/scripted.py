@@ -154,7 +154,10 @@ class BookPolicyConfig:
         Probes (``probe_step``) before the policy falls back on the sweep search.
     feel_frames:
         ``read_edge``: frames of a touch whose contacts are pooled before it is read (the
-        book keeps pressing meanwhile; 1 reads the first frame alone).
+        book keeps pressing meanwhile; 1 reads the first frame alone). 3 frames read the
+        same share of seeds right (NoSlide, seeds 0-99: 96 either way; 1,000,000-99: 91
+        vs 90) but pressed harder (peak 33.7 N vs 7.6 N) and took longer (on v0 with 4 s
+        episodes 80 successes vs 95).
     edge_margin:
         ``read_edge``: the book is set down with its side this far past the felt edge,
         into the gap (m; up to half the smallest clearance).
@@ -188,7 +191,7 @@ class BookPolicyConfig:
     max_probes: int = 4
     max_lift: float = 0.04
     edge_margin: float = 0.0015
-    feel_frames: int = 3
+    feel_frames: int = 1
 
 
 class BookInsertionPolicy(_TargetPolicy):
