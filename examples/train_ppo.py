@@ -44,7 +44,13 @@ from contact_gym.wrappers import ContactMemory, Im2ContactObservation
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
-from policies.imitation import behaviour_clone, collect_demonstrations, dagger
+from policies.imitation import (
+    CloneRegularizer,
+    Demonstrations,
+    behaviour_clone,
+    collect_demonstrations,
+    dagger,
+)
 from policies.scripted import SCRIPTED_POLICIES
 
 #: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
@@ -433,6 +439,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "bc_episodes",
         "dagger_rounds",
         "bc",
+        "bc_regularizer",
         "learning_rate",
         "target_kl",
         "init_from",
@@ -456,10 +463,10 @@ def evaluate_saved(args, out: Path) -> dict:
     return result
 
 
-def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
+def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstrations]:
     """``--bc-episodes``: clone the task's scripted baseline into ``model`` (and set
     ``venv``'s normalization from its episodes), then ``--dagger-rounds`` of DAgger; returns
-    what eval.json records of it.
+    what eval.json records of it and the demonstrations (with DAgger's frames).
 
     The teacher reads the simulator's contacts whatever the agent is given, so agents with
     other ``--contact`` sources clone the same episodes and differ only in what they see.
@@ -521,7 +528,7 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> dict:
             args.dagger_epochs,
         )
     env.close()
-    return record
+    return record, demos
 
 
 def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
@@ -711,6 +718,28 @@ def main(argv: list[str] | None = None) -> dict:
         help="passes over the demonstrations (--bc-episodes; default %(default)s)",
     )
     parser.add_argument(
+        "--bc-coef",
+        type=float,
+        default=0.0,
+        metavar="C",
+        help="keep the cloning loss in PPO's training (policies.imitation.CloneRegularizer): "
+        "after each PPO update, --bc-batches steps on C x the teacher actions' negative "
+        "log-likelihood over the --bc-episodes demonstrations, C decaying by --bc-coef-decay "
+        "per update (default 0: off)",
+    )
+    parser.add_argument(
+        "--bc-coef-decay",
+        type=float,
+        default=0.95,
+        help="factor on --bc-coef per PPO update (default %(default)s; 1: constant)",
+    )
+    parser.add_argument(
+        "--bc-batches",
+        type=int,
+        default=10,
+        help="cloning steps of 256 frames after each PPO update (--bc-coef; default %(default)s)",
+    )
+    parser.add_argument(
         "--dagger-rounds",
         type=int,
         default=0,
@@ -770,6 +799,13 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--bc-episodes must be at least 0 and --bc-epochs at least 1")
     if args.dagger_rounds < 0 or args.dagger_episodes < 1 or args.dagger_epochs < 1:
         parser.error("--dagger-rounds must be at least 0, --dagger-episodes/-epochs at least 1")
+    if args.bc_coef < 0 or not 0 <= args.bc_coef_decay <= 1 or args.bc_batches < 1:
+        parser.error("--bc-coef must be at least 0, --bc-coef-decay in [0, 1], --bc-batches >= 1")
+    if args.bc_coef and not (args.bc_episodes and args.timesteps > 0):
+        parser.error(
+            "--bc-coef keeps cloning the --bc-episodes demonstrations during PPO: it needs "
+            "--bc-episodes and --timesteps > 0"
+        )
     if args.dagger_rounds and not args.bc_episodes:
         parser.error("--dagger-rounds refines a cloned policy: it needs --bc-episodes")
     if args.bc_episodes + args.dagger_rounds * args.dagger_episodes > DEMO_SEEDS_PER_TRAINING_SEED:
@@ -848,10 +884,16 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         model, venv = new_agent(venv, args, out)
     t0 = time.perf_counter()
-    clone = warm_start(model, venv, args) if args.bc_episodes else None
+    clone, demos = warm_start(model, venv, args) if args.bc_episodes else (None, None)
     clone_s = time.perf_counter() - t0
+    regularizer = None
+    if args.bc_coef:
+        regularizer = CloneRegularizer(
+            demos, venv, args.bc_coef, args.bc_coef_decay, args.bc_batches, seed=args.seed
+        )
     if args.timesteps:
-        model.learn(total_timesteps=args.timesteps, progress_bar=True)
+        model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=regularizer)
+    del demos  # the demonstrations can take GBs; evaluation does not need them
     train_s = time.perf_counter() - t0
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
@@ -888,6 +930,15 @@ def main(argv: list[str] | None = None) -> dict:
     )
     if clone is not None:
         result["bc"] = {**clone, "seconds": round(clone_s, 1)}
+    if regularizer is not None:
+        result["bc_regularizer"] = {
+            "coef": args.bc_coef,
+            "decay": args.bc_coef_decay,
+            "batches": args.bc_batches,
+            "updates": regularizer.updates,
+            "final_weight": regularizer.history[-1][0] if regularizer.history else None,
+            "final_policy_nll": regularizer.history[-1][1] if regularizer.history else None,
+        }
     write_json(out / "eval.json", result)
     print(
         f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "

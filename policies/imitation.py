@@ -9,7 +9,8 @@ episodes can start the policy off: :func:`collect_demonstrations` runs a *teache
 agent's env and records what the *agent* would see; :func:`behaviour_clone` fits the PPO
 policy's Gaussian to the teacher's actions (maximum likelihood, so its state-independent
 std shrinks to the teacher's residual) and its value head to the discounted returns, in
-the observation and reward scale of the training's ``VecNormalize``.
+the observation and reward scale of the training's ``VecNormalize``;
+:class:`CloneRegularizer` keeps that loss in PPO's training, with a fading weight.
 
 The teacher may see more than the agent (it reads ``info["contacts"]``): agents with
 different observations can then be warm-started from the same demonstrations, and differ
@@ -25,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
@@ -357,3 +359,94 @@ def dagger(
             DaggerRound(r + 1, seeds, driven.success_rate, len(demos), report.policy_nll[-1])
         )
     return demos, log
+
+
+class CloneRegularizer(BaseCallback):
+    """Keep the behaviour-cloning loss in PPO's training (PPO+BC, after DAPG, Rajeswaran et
+    al., 2018): after each PPO update, ``batches`` gradient steps on ``coef`` times the
+    negative log-likelihood of the teacher's actions, ``coef`` decaying by ``decay`` per
+    update.
+
+    A small PPO step size alone keeps a cloned policy from being torn down early, but lets
+    it drift from what it cloned; the term pulls it back toward the teacher on the teacher's
+    frames and fades as PPO's own returns take over. The steps use the model's own
+    optimizer (PPO's learning rate and Adam state) and run between rollouts, so PPO's KL
+    check compares each update's policy with the one that collected its rollout. The
+    demonstrations are normalized with ``venv``'s running statistics at each step.
+
+    Parameters
+    ----------
+    demos:
+        Demonstrations in the agent's observation and action spaces.
+    venv:
+        The training's VecNormalize.
+    coef:
+        Weight of the first update's loss.
+    decay:
+        Factor on the weight per update (1: constant).
+    batches, batch_size:
+        Gradient steps per update and frames per step.
+    seed:
+        Seed of the minibatch draws.
+    """
+
+    def __init__(
+        self,
+        demos: Demonstrations,
+        venv: VecNormalize,
+        coef: float = 1.0,
+        decay: float = 0.95,
+        batches: int = 10,
+        batch_size: int = 256,
+        seed: int = 0,
+    ):
+        super().__init__()
+        if coef < 0 or not 0 <= decay <= 1 or batches < 1 or batch_size < 1:
+            raise ValueError(
+                f"CloneRegularizer needs coef >= 0, 0 <= decay <= 1, batches and batch_size "
+                f">= 1; got {coef}, {decay}, {batches}, {batch_size}"
+            )
+        if len(demos) == 0:
+            raise ValueError("CloneRegularizer needs at least one demonstration frame")
+        self.demos, self.venv = demos, venv
+        self.coef, self.decay = coef, decay
+        self.batches, self.batch_size = batches, batch_size
+        self.rng = np.random.default_rng(seed)
+        self.updates = 0  # PPO updates since training started
+        self.history: list[tuple[float, float]] = []  # (weight, mean NLL) per update
+
+    def _on_training_start(self) -> None:
+        self._epochs_seen = self.model._n_updates  # PPO counts optimization epochs
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        # Called before every rollout: from the second on, a PPO update has just run.
+        if self.model._n_updates == self._epochs_seen:
+            return
+        self._epochs_seen = self.model._n_updates
+        self.updates += 1
+        weight = self.coef * self.decay ** (self.updates - 1)
+        if weight == 0:
+            return
+        policy = self.model.policy
+        keys = tuple(self.model.observation_space.spaces)
+        nll_sum = 0.0
+        policy.set_training_mode(True)
+        for _ in range(self.batches):
+            idx = self.rng.integers(0, len(self.demos), size=self.batch_size)
+            obs = self.venv.normalize_obs({k: self.demos.obs[k][idx] for k in keys})
+            obs_t = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in obs.items()}
+            actions = torch.as_tensor(self.demos.actions[idx], dtype=torch.float32)
+            _, log_prob, _ = policy.evaluate_actions(obs_t, actions)
+            nll = -log_prob.mean()
+            policy.optimizer.zero_grad()
+            (weight * nll).backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), self.model.max_grad_norm)
+            policy.optimizer.step()
+            nll_sum += nll.item()
+        policy.set_training_mode(False)
+        self.history.append((weight, nll_sum / self.batches))
+        self.logger.record("bc/weight", weight)
+        self.logger.record("bc/policy_nll", nll_sum / self.batches)

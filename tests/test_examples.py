@@ -193,6 +193,10 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
         (["--task", "ContactPanda-v0", "--bc-episodes", "2"], "no scripted baseline"),
         (["--dagger-rounds", "1"], "it needs --bc-episodes"),
         (["--bc-episodes", "9000", "--dagger-rounds", "6"], "must be at most 10000"),
+        (["--bc-coef", "1"], "it needs --bc-episodes and --timesteps > 0"),
+        (["--bc-episodes", "2", "--timesteps", "0", "--bc-coef", "1"], "--timesteps > 0"),
+        (["--bc-episodes", "2", "--bc-coef", "-1"], "--bc-coef must be at least 0"),
+        (["--bc-episodes", "2", "--bc-coef", "1", "--bc-coef-decay", "2"], "in [0, 1]"),
     ):
         with pytest.raises(SystemExit):
             train_ppo.main([*bad, *base, "--out", str(tmp_path / "bad")])
@@ -219,6 +223,23 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
         + [*base, "--out", str(tmp_path / "stacked")]
     )
     assert stacked["frame_stack"] == 2 and stacked["bc"]["frames"] > 0
+
+
+def test_bc_coef_keeps_cloning_between_ppo_updates(tmp_path):
+    """Two rollouts of 512 frames: PPO updates twice, the cloning step runs between them."""
+    result = train_ppo.main(
+        ["--bc-episodes", "1", "--bc-epochs", "1", "--bc-coef", "0.5", "--bc-batches", "2"]
+        + ["--timesteps", "1024", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+        + ["--out", str(tmp_path)]
+    )
+    reg = result["bc_regularizer"]
+    assert reg["updates"] == 1 and reg["final_weight"] == pytest.approx(0.5)
+    assert reg["coef"] == 0.5 and reg["decay"] == 0.95 and reg["batches"] == 2
+    assert np.isfinite(reg["final_policy_nll"])
+    again = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--no-video"] + ["--out", str(tmp_path)]
+    )
+    assert again["bc_regularizer"] == reg
 
 
 def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path, capsys):

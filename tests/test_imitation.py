@@ -11,6 +11,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from policies.imitation import (
+    CloneRegularizer,
     Demonstrations,
     behaviour_clone,
     collect_demonstrations,
@@ -184,3 +185,58 @@ def test_dagger_adds_the_policy_driven_episodes_and_fits_again():
     np.testing.assert_array_equal(venv.obs_rms["pos"].mean, mean_before)  # scale kept
     with pytest.raises(ValueError, match="rounds >= 0 and episodes >= 1"):
         dagger(model, venv, DriftEnv(), teacher, demos, 1, 0, 0, progress=False)
+
+
+def test_clone_regularizer_pulls_ppo_toward_the_teacher_with_a_decaying_weight():
+    """Between PPO updates the regularizer takes BC steps on the demonstrations, weighted
+    coef x decay^k at the k-th update; without it PPO alone does not clone the teacher."""
+    demos = collect_demonstrations(DriftEnv(), teacher, range(100), 0.1, progress=False)
+    fresh = collect_demonstrations(DriftEnv(), teacher, range(1000, 1020), 0.1, progress=False)
+    errors = {}
+    for coef in (0.0, 1.0):
+        venv = VecNormalize(DummyVecEnv([lambda: DriftEnv(length=5)]), gamma=0.9)
+        model = PPO(
+            "MultiInputPolicy",
+            venv,
+            n_steps=16,
+            batch_size=16,
+            gamma=0.9,
+            seed=0,
+            learning_rate=1e-3,
+        )
+        fit_normalizer(venv, demos, 0.9)
+        regularizer = CloneRegularizer(demos, venv, coef, decay=0.9, batches=40, batch_size=64)
+        model.learn(16 * 9, callback=regularizer)  # 9 rollouts and updates
+        obs = venv.normalize_obs({k: fresh.obs[k] for k in ("pos", "t")})
+        action, _ = model.predict(obs, deterministic=True)
+        errors[coef] = float(np.abs(action - fresh.actions).mean())
+        assert regularizer.updates == 8  # after each update but the last
+        if coef:
+            weights = [w for w, _ in regularizer.history]
+            np.testing.assert_allclose(weights, 0.9 ** np.arange(8))
+            assert regularizer.history[-1][1] < regularizer.history[0][1]  # NLL fell
+        else:
+            assert regularizer.history == []
+    assert errors[1.0] < 0.5 * errors[0.0], errors
+
+
+def test_clone_regularizer_rejects_bad_settings():
+    demos = collect_demonstrations(DriftEnv(), teacher, range(2), 0.1, progress=False)
+    _, venv = _model()
+    for kwargs in ({"coef": -1.0}, {"decay": 1.5}, {"batches": 0}, {"batch_size": 0}):
+        with pytest.raises(ValueError, match="CloneRegularizer needs"):
+            CloneRegularizer(demos, venv, **kwargs)
+    with pytest.raises(ValueError, match="at least one demonstration frame"):
+        CloneRegularizer(_empty(demos), venv)
+
+
+def _empty(demos: Demonstrations) -> Demonstrations:
+    return Demonstrations(
+        {k: v[:0] for k, v in demos.obs.items()},
+        demos.actions[:0],
+        demos.rewards[:0],
+        demos.episode_ends[:0],
+        demos.terminated[:0],
+        [],
+        [],
+    )
