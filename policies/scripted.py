@@ -90,6 +90,8 @@ class BookPolicyConfig:
         Height of the book bottom above the row top while aligning, m.
     approach_speed, descend_speed, insert_speed:
         Target speeds of aligning (xy), descending to the row and inserting, m/frame.
+        Descending at 16 mm/frame the touch is missed (NoSlide, seeds 0-99: 40 successes
+        against 98 at 12 mm).
     search_speed:
         Sliding speed of the y search along the row's top, m/frame. With a dropping time
         of ~0.05 s under ``press`` the book is caught by a gap of 3 mm clearance up to
@@ -139,9 +141,10 @@ class BookPolicyConfig:
         Contacts within this fraction of the half thickness from an end of the bottom are
         at that end (``read_edge``).
     aim_lift, aim_speed, aim_tol:
-        Height above the felt row top while moving over the read gap (m), the speed of
-        that move (m/frame) and how close the EE must be to the aim before it sets the book
-        down (m).
+        The lift before moving over the read gap: the EE target starts ``aim_lift`` above
+        the felt row top and the book counts as off the row once the EE is half that above
+        it (m); the speed of the move (m/frame); how close the EE must be to the aim before
+        it sets the book down (m).
     max_reads:
         Touches read before the policy falls back on the sweep search.
     probe_step:
@@ -168,8 +171,8 @@ class BookPolicyConfig:
 
     hover: float = 0.02
     approach_speed: float = 0.02
-    descend_speed: float = 0.008
-    insert_speed: float = 0.01
+    descend_speed: float = 0.012
+    insert_speed: float = 0.02
     search_speed: float = 0.004
     press: float = 0.01
     search_step: float = 0.02
@@ -184,7 +187,7 @@ class BookPolicyConfig:
     read_edge: bool = True
     end_fraction: float = 0.25
     aim_lift: float = 0.004
-    aim_speed: float = 0.01
+    aim_speed: float = 0.02
     aim_tol: float = 0.001
     max_reads: int = 6
     probe_step: float = 0.03
