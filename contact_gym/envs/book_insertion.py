@@ -579,10 +579,9 @@ def no_slide_task_config(**overrides) -> BookInsertionConfig:
 
     On the gentle variant a sweep along the row's top finds the gap without knowing where
     the book touches; here it fails. The scripted policy over seeds 0-99: reading the gap
-    from a touch it succeeds in 96 (the book slid at most 0.1 cm on the row; 90 before it
-    lifted the book before moving it and probed beside a solid touch), sweeping in 43 (it
-    succeeded in 78 on the gentle variant; 35 of the 57 failures slid 2.2-5.1 cm), blind in
-    43. A PPO agent with ground-truth contacts and
+    from a touch it succeeds in 98 (the book slid at most 0.2 cm on the row when it succeeded;
+    90 before it lifted the book before moving it and probed beside a solid touch), sweeping
+    in 44 (85 on the gentle variant; it slid up to 13.5 cm), blind in 44. A PPO agent with ground-truth contacts and
     without frame history (160,000 steps, seed 0) slid more than 2 cm in 24 of 40 held-out
     episodes, 22 of them after it had found the gap (18 slid 2.3-4.8 cm): once the book is
     lifted, the contact that showed the gap is gone from its observation. Twice the charge
