@@ -133,10 +133,11 @@ class BookPolicyConfig:
         Read the gap from where the book first touches the row, before any search: set
         straight down on a neighbour's edge, the book is supported from one end of its
         bottom to that edge, so the contacts give the edge (to ~1 mm) and the side of the
-        gap; the book is then lifted over the gap's centre (the edge minus or plus half the
-        estimated gap width) and set down again. A lone line of contacts inside the bottom
-        is the edge the book pivots on, the gap on the side nearer the estimate. Contacts
-        under both ends (the book on a neighbour's top) give nothing: the sweep search.
+        gap; the book is then lifted, moved just past the edge (``edge_margin``) and set
+        down again. A lone line of contacts inside the bottom is the edge the book pivots
+        on, the gap on the side not felt solid before and nearer the estimate. Contacts
+        under both ends (the book on a neighbour's top) show no edge: a probe
+        (``probe_step``), then the sweep search.
     end_fraction:
         Contacts within this fraction of the half thickness from an end of the bottom are
         at that end (``read_edge``).
