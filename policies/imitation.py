@@ -93,6 +93,7 @@ def collect_demonstrations(
     progress: bool = True,
     actor: Callable[[dict], np.ndarray] | None = None,
     sync_teacher: Callable[[], None] | None = None,
+    memory_budget: int | None = None,
 ) -> Demonstrations:
     """Run ``teacher`` for one episode per seed in ``env`` and record the agent's view.
 
@@ -123,6 +124,13 @@ def collect_demonstrations(
         Called after each reset and step, before the teacher labels the frame (e.g. a
         scripted controller's :meth:`~policies.scripted._TargetPolicy.sync_target`, so that
         its integrated target is the one the actor's actions moved); None: nothing.
+    memory_budget:
+        Bytes the stored observations may take; None: the memory available when the call
+        starts (Linux; elsewhere unchecked). Observations grow large under a frame stack
+        (8 frames of the ground-truth agent's 45x55 heatmap and vectors: 82 kB a frame,
+        2.4 GB for 1,000 book-insertion episodes), so the total is projected from the
+        first episodes and a ``MemoryError`` naming it is raised before the machine runs
+        out, instead of the process being killed.
     """
     space = env.action_space
     if not isinstance(space, gym.spaces.Box):
@@ -136,12 +144,16 @@ def collect_demonstrations(
     scale = np.asarray(action_scale, dtype=np.float64)
     if np.any(scale <= 0):
         raise ValueError(f"action_scale must be positive, got {action_scale}")
-    frames: dict[str, list[np.ndarray]] = {k: [] for k in env.observation_space.spaces}
+    budget = available_memory() if memory_budget is None else memory_budget
+    keys = tuple(env.observation_space.spaces)
+    episodes: dict[str, list[np.ndarray]] = {k: [] for k in keys}  # one array per episode
+    stored = 0  # bytes of observations held
     actions, rewards, ends, terminals, successes = [], [], [], [], []
-    for seed in tqdm(seeds, desc="demonstrations", disable=not progress):
+    for n, seed in enumerate(tqdm(seeds, desc="demonstrations", disable=not progress)):
         if reset_teacher is not None:
             reset_teacher()
         obs, info = env.reset(seed=int(seed))
+        frames: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         done = False
         while not done:
             if sync_teacher is not None:
@@ -158,8 +170,12 @@ def collect_demonstrations(
             ends.append(done)
             terminals.append(bool(terminated))
         successes.append(bool(info.get("is_success", False)))
+        for key in keys:
+            episodes[key].append(np.stack(frames[key]))
+            stored += episodes[key][-1].nbytes
+        _check_memory(stored, n + 1, len(seeds), budget)
     return Demonstrations(
-        obs={k: np.stack(v) for k, v in frames.items()},
+        obs={k: _concatenate_consuming(episodes[k]) for k in keys},
         actions=np.stack(actions),
         rewards=np.asarray(rewards, dtype=np.float64),
         episode_ends=np.asarray(ends),
@@ -167,6 +183,64 @@ def collect_demonstrations(
         successes=successes,
         seeds=[int(s) for s in seeds],
     )
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``); None where
+    ``/proc/meminfo`` cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+#: Episodes collected before their observations' bytes are projected to the whole run.
+_PROJECT_AFTER = 10
+
+
+def _check_memory(stored: int, done: int, total: int, budget: int | None) -> None:
+    """``MemoryError`` when ``done`` of ``total`` episodes holding ``stored`` bytes project
+    past ``budget`` (checked from the :data:`_PROJECT_AFTER`-th episode on)."""
+    if budget is None or done < min(_PROJECT_AFTER, total):
+        return
+    projected = stored / done * total
+    if projected > budget:
+        gib = 2.0**30
+        raise MemoryError(
+            f"demonstrations: {total} episodes would hold about {projected / gib:.1f} GiB of "
+            f"observations ({stored / done / gib * 1024:.0f} MiB an episode so far), more "
+            f"than the {budget / gib:.1f} GiB available; collect fewer episodes or a smaller "
+            f"observation (a shorter frame stack)"
+        )
+
+
+def _concatenate_consuming(parts: list[np.ndarray]) -> np.ndarray:
+    """``np.concatenate(parts)``, emptying ``parts`` as it copies: the result's pages are
+    written as the parts are freed, so the peak stays near one copy, not two."""
+    out = np.empty((sum(len(p) for p in parts), *parts[0].shape[1:]), parts[0].dtype)
+    start = 0
+    parts.reverse()
+    while parts:
+        part = parts.pop()
+        out[start : start + len(part)] = part
+        start += len(part)
+    return out
+
+
+def normalize_vectors(venv: VecNormalize, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``venv.normalize_obs`` on the keys it normalizes, the others passed through.
+
+    VecNormalize deep-copies every key it is given; the maps it leaves alone can hold
+    gigabytes of demonstrations, so only the normalized keys are handed to it.
+    """
+    out = dict(obs)
+    if venv.norm_obs:
+        out.update(venv.normalize_obs({k: obs[k] for k in venv.norm_obs_keys or []}))
+    return out
 
 
 def merge(parts: Sequence[Demonstrations]) -> Demonstrations:
@@ -259,7 +333,7 @@ def behaviour_clone(
         raise ValueError(f"epochs and batch_size must be at least 1, got {epochs}, {batch_size}")
     if fit_normalization:
         fit_normalizer(venv, demos, model.gamma)
-    obs = venv.normalize_obs({k: demos.obs[k] for k in space.spaces})
+    obs = normalize_vectors(venv, {k: demos.obs[k] for k in space.spaces})
     returns = demos.returns_to_go(model.gamma)
     if venv.norm_reward:
         returns = returns / np.sqrt(venv.ret_rms.var + venv.epsilon)
@@ -436,7 +510,7 @@ class CloneRegularizer(BaseCallback):
         policy.set_training_mode(True)
         for _ in range(self.batches):
             idx = self.rng.integers(0, len(self.demos), size=self.batch_size)
-            obs = self.venv.normalize_obs({k: self.demos.obs[k][idx] for k in keys})
+            obs = normalize_vectors(self.venv, {k: self.demos.obs[k][idx] for k in keys})
             obs_t = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in obs.items()}
             actions = torch.as_tensor(self.demos.actions[idx], dtype=torch.float32)
             _, log_prob, _ = policy.evaluate_actions(obs_t, actions)

@@ -18,6 +18,7 @@ from policies.imitation import (
     dagger,
     fit_normalizer,
     merge,
+    normalize_vectors,
 )
 
 
@@ -85,6 +86,28 @@ def test_collect_demonstrations_rejects_bad_input():
         collect_demonstrations(DriftEnv(), teacher, [], progress=False)
     with pytest.raises(ValueError, match="action_scale must be positive"):
         collect_demonstrations(DriftEnv(), teacher, [0], action_scale=0.0, progress=False)
+
+
+def test_collection_refuses_a_run_that_would_not_fit_in_memory():
+    # 5 frames of 12 bytes ("pos" float32 x2, "t" float32) a episode: 60 bytes each.
+    fits = collect_demonstrations(
+        DriftEnv(), teacher, range(20), 0.1, progress=False, memory_budget=20 * 60
+    )
+    assert len(fits) == 100
+    with pytest.raises(MemoryError, match="20 episodes would hold .* GiB of observations"):
+        collect_demonstrations(
+            DriftEnv(), teacher, range(20), 0.1, progress=False, memory_budget=20 * 60 - 1
+        )
+
+
+def test_normalize_vectors_leaves_other_keys_uncopied():
+    demos = collect_demonstrations(DriftEnv(), teacher, range(20), 0.1, progress=False)
+    venv = VecNormalize(DummyVecEnv([lambda: DriftEnv()]), norm_obs_keys=["pos"], gamma=0.9)
+    fit_normalizer(venv, demos, gamma=0.9)
+    out = normalize_vectors(venv, demos.obs)
+    assert out["t"] is demos.obs["t"]
+    np.testing.assert_allclose(out["pos"], venv.normalize_obs(demos.obs)["pos"])
+    assert abs(out["pos"].mean()) < 0.1  # normalized, unlike the raw ~5 m
 
 
 def _model(seed: int = 0):
