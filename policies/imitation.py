@@ -212,7 +212,7 @@ def _check_memory(stored: int, done: int, total: int, budget: int | None) -> Non
         gib = 2.0**30
         raise MemoryError(
             f"demonstrations: {total} episodes would hold about {projected / gib:.1f} GiB of "
-            f"observations ({stored / done / gib * 1024:.0f} MiB an episode so far), more "
+            f"observations ({stored / done / 2**20:.0f} MiB an episode so far), more "
             f"than the {budget / gib:.1f} GiB available; collect fewer episodes or a smaller "
             f"observation (a shorter frame stack)"
         )
@@ -410,7 +410,7 @@ def dagger(
         raise ValueError(f"dagger needs rounds >= 0 and episodes >= 1, got {rounds}, {episodes}")
 
     def actor(obs: dict) -> np.ndarray:
-        action, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        action, _ = model.predict(normalize_vectors(venv, obs), deterministic=True)
         return action
 
     log = []

@@ -89,7 +89,7 @@ def test_collect_demonstrations_rejects_bad_input():
 
 
 def test_collection_refuses_a_run_that_would_not_fit_in_memory():
-    # 5 frames of 12 bytes ("pos" float32 x2, "t" float32) a episode: 60 bytes each.
+    # 5 frames of 12 bytes ("pos" float32 x2, "t" float32) an episode: 60 bytes each.
     fits = collect_demonstrations(
         DriftEnv(), teacher, range(20), 0.1, progress=False, memory_budget=20 * 60
     )
