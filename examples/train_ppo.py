@@ -6,6 +6,8 @@
     python examples/train_ppo.py --task ToolPush-v0 --contact model
     python examples/train_ppo.py --task BookInsertionNoSlide-v0 --bc-episodes 1000 \
         --learning-rate 3e-5 --target-kl 0.02 --timesteps 100000    # warm start by cloning
+    python examples/train_ppo.py --task BookInsertionNoSlide-v0 --residual 0.1 \
+        --timesteps 100000                          # correct the scripted baseline (residual RL)
 
 ``--contact`` chooses what the agent sees besides proprioception and the task observation:
 ``none``; ``ground_truth`` (the simulator's contacts as a heatmap crop and top-K points);
@@ -51,7 +53,13 @@ from policies.imitation import (
     collect_demonstrations,
     dagger,
 )
-from policies.scripted import SCRIPTED_POLICIES
+from policies.residual import ResidualAction
+from policies.scripted import (
+    SCRIPTED_POLICIES,
+    ground_truth_contacts,
+    no_contacts,
+    observed_contacts,
+)
 
 #: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
 MAP_KEYS = ("contact_heatmap",)
@@ -84,6 +92,8 @@ AGENT_SETTINGS = (
     "contact_memory",
     "recurrent",
     "task_config",
+    "residual",
+    "residual_blind_base",
 )
 #: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
 SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
@@ -146,6 +156,8 @@ def make_env(
     frame_stack: int = 1,
     contact_memory: bool = False,
     task_config: dict[str, str] | None = None,
+    residual: float | None = None,
+    residual_blind_base: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -160,6 +172,11 @@ def make_env(
     that had any and their age (:class:`~contact_gym.wrappers.ContactMemory`); needs
     contact observations. ``task_config``: fields of the task's config dataclass to change
     from the registered id's (``{"slide_weight": "0"}``; :func:`with_overrides`).
+    ``residual``: the agent's action corrects the task's scripted baseline by at most this
+    fraction of the action bound (:class:`~policies.residual.ResidualAction`, which adds
+    ``obs["base_action"]``); None: the agent acts alone. The baseline reads the contacts the
+    agent is given (the simulator's for ``ground_truth``, the observed points for ``model``,
+    none for ``none``), or none with ``residual_blind_base``.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -178,10 +195,6 @@ def make_env(
             raise ValueError(f"--task-config: {task} has no task config to change")
         config = with_overrides(registered, task_config)
         env = gym.make(task, task_config=config, **kwargs)
-    # PPO's Gaussian starts with unit std: on the raw +-2 cm box nearly every action would be
-    # clipped to a corner. The agent acts in [-1, 1] instead.
-    ones = np.ones(env.action_space.shape, dtype=np.float32)
-    env = RescaleAction(env, -ones, ones)
     crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
     if contact == "model":
         # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
@@ -191,6 +204,21 @@ def make_env(
         )
     elif contact == "ground_truth":
         env = Im2ContactObservation(env, source="ground_truth", **crop)
+    if residual is not None:
+        if task not in SCRIPTED_POLICIES:
+            raise ValueError(
+                f"residual: {task} has no scripted baseline to correct; tasks with one: "
+                f"{', '.join(sorted(SCRIPTED_POLICIES))}"
+            )
+        signal = {"ground_truth": ground_truth_contacts, "model": observed_contacts}
+        contact_fn = no_contacts if residual_blind_base else signal.get(contact, no_contacts)
+        base = SCRIPTED_POLICIES[task].for_env(env, contact_fn=contact_fn)
+        env = ResidualAction(env, base, residual)  # acts in [-1, 1] already
+    else:
+        # PPO's Gaussian starts with unit std: on the raw +-2 cm box nearly every action
+        # would be clipped to a corner. The agent acts in [-1, 1] instead.
+        ones = np.ones(env.action_space.shape, dtype=np.float32)
+        env = RescaleAction(env, -ones, ones)
     if contact_memory:
         env = ContactMemory(env)
     if frame_stack > 1:
@@ -217,6 +245,8 @@ def env_from_args(args):
         args.frame_stack,
         args.contact_memory,
         args.task_config,
+        args.residual,
+        args.residual_blind_base,
     )
 
 
@@ -365,6 +395,24 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
                 "without the flag"
             )
         setattr(args, key, recorded)
+    trained_residual = trained.get("residual")
+    if args.residual is not None and args.residual != trained_residual:
+        raise ValueError(
+            f"--residual {args.residual}: the agent in {out} was trained "
+            + (
+                "acting alone"
+                if trained_residual is None
+                else f"with --residual {trained_residual}"
+            )
+            + " (eval.json); evaluate it with that"
+        )
+    args.residual = trained_residual
+    if args.residual_blind_base and not trained.get("residual_blind_base", False):
+        raise ValueError(
+            f"--residual-blind-base: the agent in {out} was not trained on a blind base "
+            "(eval.json); evaluate it without the flag"
+        )
+    args.residual_blind_base = bool(trained.get("residual_blind_base", False))
     trained_config = dict(trained.get("task_config") or {})
     if args.task_config and args.task_config != trained_config:
         raise ValueError(
@@ -579,7 +627,7 @@ def check_init_from(init: Path, args) -> None:
         if key in ("model_map", "model_weights") and args.contact != "model":
             continue
         mine, theirs = getattr(args, key), record.get(key, TRAINING_DEFAULTS.get(key))
-        if key in ("observe_target", "contact_memory", "recurrent"):
+        if key in ("observe_target", "contact_memory", "recurrent", "residual_blind_base"):
             theirs = bool(theirs)
         elif key == "frame_stack":
             theirs = int(theirs or 1)
@@ -701,6 +749,24 @@ def main(argv: list[str] | None = None) -> dict:
         "in eval.json; with --eval-only, the training's",
     )
     parser.add_argument(
+        "--residual",
+        type=float,
+        default=None,
+        metavar="SCALE",
+        help="residual RL: the agent's action corrects the task's scripted baseline "
+        "(policies.residual.ResidualAction) by at most SCALE x the action bound, and "
+        "obs['base_action'] shows the baseline's action; the baseline reads the contacts the "
+        "agent is given (none with --contact none). Default: the agent acts alone; with "
+        "--eval-only, the training's",
+    )
+    parser.add_argument(
+        "--residual-blind-base",
+        action="store_true",
+        help="--residual: the baseline reads no contacts whatever --contact gives the agent, so "
+        "agents with and without contacts correct the same controller; with --eval-only, "
+        "the training's",
+    )
+    parser.add_argument(
         "--bc-episodes",
         type=int,
         default=0,
@@ -795,6 +861,15 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(str(err))
     if args.frame_stack is not None and args.frame_stack < 1:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
+    if args.residual is not None and not 0 < args.residual <= 2:
+        parser.error(f"--residual {args.residual}: must be in (0, 2] (fraction of the bound)")
+    if args.residual_blind_base and args.residual is None and not args.eval_only:
+        parser.error("--residual-blind-base chooses the base of --residual: it needs --residual")
+    if args.residual is not None and args.bc_episodes:
+        parser.error(
+            "--residual starts from the scripted baseline itself: not with --bc-episodes, "
+            "which clones it into a policy acting alone"
+        )
     if args.bc_episodes < 0 or args.bc_epochs < 1:
         parser.error("--bc-episodes must be at least 0 and --bc-epochs at least 1")
     if args.dagger_rounds < 0 or args.dagger_episodes < 1 or args.dagger_epochs < 1:
@@ -852,11 +927,12 @@ def main(argv: list[str] | None = None) -> dict:
     if args.eval_only:
         return evaluate_saved(args, out)
     vars(args).update(named)
-    if args.bc_episodes and args.task not in SCRIPTED_POLICIES:
-        parser.error(
-            f"--bc-episodes: {args.task} has no scripted baseline to clone; tasks with one: "
-            f"{', '.join(sorted(SCRIPTED_POLICIES))}"
-        )
+    for flag, used in (("--bc-episodes", args.bc_episodes), ("--residual", args.residual)):
+        if used and args.task not in SCRIPTED_POLICIES:
+            parser.error(
+                f"{flag}: {args.task} has no scripted baseline to build on; tasks with one: "
+                f"{', '.join(sorted(SCRIPTED_POLICIES))}"
+            )
     args.image_size = default_image_size(args)
     args.frame_stack = 1 if args.frame_stack is None else args.frame_stack
 
@@ -920,6 +996,8 @@ def main(argv: list[str] | None = None) -> dict:
         contact_memory=args.contact_memory,
         recurrent=args.recurrent,
         task_config=args.task_config,
+        residual=args.residual,
+        residual_blind_base=args.residual_blind_base,
         bc_episodes=args.bc_episodes,
         dagger_rounds=args.dagger_rounds,
         learning_rate=args.learning_rate,

@@ -39,6 +39,14 @@ def ground_truth_contacts(obs: dict, info: dict, min_force: float = 0.2) -> np.n
     return np.asarray(contacts.pos_world)[np.asarray(contacts.force_normal) >= min_force]
 
 
+def observed_contacts(obs: dict, info: dict) -> np.ndarray:
+    """(N, 3) world points of ``obs["contact_points"]`` (an
+    :class:`~contact_gym.wrappers.Im2ContactObservation`'s top-K rows) with positive score:
+    the contact signal an agent is given, from ground truth or a perception model."""
+    rows = np.asarray(obs["contact_points"], dtype=float).reshape(-1, 6)
+    return rows[rows[:, 2] > 0, 3:6]
+
+
 def contacts_from_heatmap(
     heatmap: np.ndarray,
     depth: np.ndarray,
@@ -72,6 +80,13 @@ class _TargetPolicy:
         by the other's actions, not by this one's."""
         base = env.unwrapped
         self.target = base.controller.target_pos(base.data).astype(float)
+
+    def absorb(self, delta: np.ndarray) -> None:
+        """The env moved the target by ``delta`` more than this policy's last action (a
+        residual agent's correction, :class:`policies.residual.ResidualAction`): move the
+        integrated target with it, so that it stays where the env's is."""
+        if self.target is not None:
+            self.target = self.target + np.asarray(delta, dtype=float)
 
     def _move_to(self, goal: np.ndarray, speed) -> np.ndarray:
         delta = np.clip(goal - self.target, -np.asarray(speed), np.asarray(speed))

@@ -113,6 +113,40 @@ def test_contact_memory_is_recorded_kept_by_eval_only_and_needs_contacts(tmp_pat
         train_ppo.main(["--eval-only", "--contact-memory", "--no-video", *out])
 
 
+def test_residual_agent_corrects_the_scripted_baseline_and_is_evaluated_so(tmp_path, capsys):
+    env = train_ppo.make_env("BookInsertion-v0", "none", (120, 160), residual=0.1)
+    assert env.observation_space["base_action"].shape == (3,)
+    assert env.action_space.low.tolist() == [-1.0] * 3
+    env.close()
+    with pytest.raises(ValueError, match="no scripted baseline"):
+        train_ppo.make_env("ContactPanda-v0", "none", (120, 160), residual=0.1)
+    for argv in (
+        ["--residual", "0"],
+        ["--residual", "0.1", "--bc-episodes", "2"],
+        ["--residual-blind-base"],
+    ):
+        with pytest.raises(SystemExit):
+            train_ppo.main([*argv, "--out", str(tmp_path / "x")])
+    out = ["--out", str(tmp_path)]
+    trained = train_ppo.main(
+        ["--residual", "0.1", "--residual-blind-base", "--timesteps", "64", "--n-envs", "1"]
+        + ["--eval-episodes", "1", "--no-video", *out]
+    )
+    assert trained["residual"] == 0.1 and trained["residual_blind_base"] is True
+    model = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert "base_action" in model.policy.features_extractor.vec_keys
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["residual"] == 0.1 and again["residual_blind_base"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    with pytest.raises(ValueError, match="trained with --residual 0.1"):
+        train_ppo.main(["--eval-only", "--residual", "0.2", "--no-video", *out])
+    with pytest.raises(SystemExit):  # an agent acting alone would not fit its network
+        train_ppo.main(
+            ["--init-from", str(tmp_path), "--timesteps", "64", "--out", str(tmp_path / "y")]
+        )
+    assert "trained with residual=0.1" in capsys.readouterr().err
+
+
 def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path, monkeypatch):
     """``--recurrent`` trains sb3-contrib's RecurrentPPO; evaluation passes the LSTM state
     from step to step and restarts it at each episode; ``--eval-only`` loads it as trained
@@ -142,7 +176,8 @@ def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path
     args = argparse.Namespace(
         task="BookInsertion-v0", contact="ground_truth", image_size=(120, 160),
         model_map="probability", heatmap_crop=None, model_weights=None, observe_target=False,
-        frame_stack=1, contact_memory=False, task_config={}, seed=0,
+        frame_stack=1, contact_memory=False, task_config={}, seed=0, residual=None,
+        residual_blind_base=False,
     )  # fmt: skip
     stats = VecNormalize.load(
         str(tmp_path / "vecnormalize.pkl"), DummyVecEnv([lambda: train_ppo.env_from_args(args)])
