@@ -281,7 +281,8 @@ def evaluate(
     """The policy on held-out seeds; the first episode is recorded.
 
     The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
-    stall where the task needs a search, so both are reported. A recurrent policy carries
+    stall where the task needs a search, so both are reported. Its samples are seeded by the
+    episode's seed, so evaluating a saved agent again gives the same result. A recurrent policy carries
     its LSTM state through each episode and starts every episode from zeros.
     """
     venv = DummyVecEnv([lambda: env_from_args(args)])
@@ -294,6 +295,9 @@ def evaluate(
     successes, returns, frames = [], [], []
     for i, seed in enumerate(seeds):
         venv.seed(seed)
+        # The stochastic policy samples from torch's global generator: seeded per episode, a
+        # saved agent's figure is the same at every evaluation and pairs up seed by seed.
+        torch.manual_seed(seed)
         obs = venv.reset()
         done, total = False, 0.0
         state, episode_start = None, np.ones((1,), dtype=bool)

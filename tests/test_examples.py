@@ -57,6 +57,9 @@ def test_observe_target_is_recorded_and_kept_by_eval_only(tmp_path):
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
     assert again["observe_target"] is True
     assert again["successes_mean_action"] == trained["successes_mean_action"]
+    # The stochastic policy's samples are seeded per episode: the same figure again.
+    assert again["mean_return"] == trained["mean_return"]
+    assert again["successes"] == trained["successes"]
 
 
 def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
