@@ -70,6 +70,7 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not (np.isfinite(scale) and 0 < scale <= 2):
             raise ValueError(f"scale must be in (0, 2] (fraction of the action bound), got {scale}")
         self.base, self.scale = base, float(scale)
+        self._absorb = getattr(base, "absorb", None)  # looked up once, not every frame
         self.low = np.asarray(space.low, dtype=np.float64)
         self.high = np.asarray(space.high, dtype=np.float64)
         if not np.all(np.isfinite(self.low) & np.isfinite(self.high) & (self.high > self.low)):
@@ -96,9 +97,8 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         executed = np.clip(self._base_action + correction, self.low, self.high)
         base_action = self._base_action
         obs, reward, terminated, truncated, info = self.env.step(executed.astype(np.float32))
-        absorb = getattr(self.base, "absorb", None)
-        if absorb is not None:
-            absorb(executed - base_action)
+        if self._absorb is not None:
+            self._absorb(executed - base_action)
         info["base_action"] = base_action.astype(np.float32)
         info["residual_action"] = (executed - base_action).astype(np.float32)
         return self._plan(obs, info), reward, terminated, truncated, info
