@@ -17,7 +17,8 @@ ground truth (the paper's matching: Hungarian, matches under 15 px).
 
 :class:`ContactMemory` (on top of it) keeps the contact points of the latest frame that had
 any, so that a policy without memory still knows where the held object last touched after
-it has been lifted off.
+it has been lifted off. :class:`ContactOffsets` expresses the points in the EE frame, where
+a point on the held object keeps its coordinates however the arm moves.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any
 
 import cv2
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium import spaces
 
@@ -251,6 +253,51 @@ class Im2ContactObservation(gym.ObservationWrapper):
         }
 
 
+class ContactOffsets(gym.ObservationWrapper):
+    """Add the contact points in the EE frame: where on the held object it touches.
+
+    ``obs["contact_points"]`` gives the points in the world frame: to tell which end of a
+    held book rests on a shelf, a policy must subtract the EE position and undo its
+    rotation, at millimetre precision, from inputs normalized over the whole workspace.
+    This wrapper does that arithmetic once and adds
+
+    * ``obs["contact_offsets"]``: (K, 4) float32 rows of ``(score, x, y, z)``, the score of
+      the row of ``obs["contact_points"]`` and its point in the EE frame,
+      ``R_ee^T (p - p_ee)`` (m); rows of score 0 (no point) are zeros.
+
+    The EE pose is the env's (:meth:`ContactPandaEnv.ee_pose`) at the same frame as the
+    points. Put it right after :class:`Im2ContactObservation`, before
+    :class:`ContactMemory` (which then remembers the offsets too).
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "contact_points" not in space.spaces:
+            raise TypeError(
+                "ContactOffsets needs a Dict observation with 'contact_points' (wrap the env "
+                "in Im2ContactObservation first)"
+            )
+        k = space["contact_points"].shape[0]
+        entries = dict(space.spaces)
+        entries["contact_offsets"] = spaces.Box(-1e3, 1e3, (k, 4), np.float32)
+        self.observation_space = spaces.Dict(entries)
+
+    def observation(self, observation: dict) -> dict:
+        points = np.asarray(observation["contact_points"], dtype=np.float64)
+        pos, quat = self.env.unwrapped.ee_pose()
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        offsets = np.zeros((len(points), 4), dtype=np.float32)
+        used = points[:, 2] > 0
+        offsets[used, 0] = points[used, 2]
+        # Row vectors: (p - p_ee) R is R^T (p - p_ee) for each row.
+        offsets[used, 1:] = (points[used, 3:] - pos) @ rot.reshape(3, 3)
+        out = dict(observation)
+        out["contact_offsets"] = offsets
+        return out
+
+
 class ContactMemory(gym.ObservationWrapper):
     """Remember the contact points of the latest frame that had any.
 
@@ -262,7 +309,9 @@ class ContactMemory(gym.ObservationWrapper):
       pixel, score, 3D point in the world frame, m) of the latest frame in the episode with
       at least one point of positive score; zeros before the first contact;
     * ``obs["contact_memory_age"]``: (1,) seconds since that frame (0 while in contact),
-      capped at ``max_age``; ``max_age`` before the first contact.
+      capped at ``max_age``; ``max_age`` before the first contact;
+    * ``obs["contact_offsets_memory"]``, when the observation has ``contact_offsets``
+      (:class:`ContactOffsets`): that frame's offsets, in the EE frame of that frame.
 
     Parameters
     ----------
@@ -286,28 +335,35 @@ class ContactMemory(gym.ObservationWrapper):
             raise ValueError(f"max_age must be positive (s), got {max_age}")
         self.max_age = float(max_age)
         self.frame_dt = 1.0 / float(env.unwrapped.cfg.frame_hz)
-        points = space["contact_points"]
+        # Observation key -> the key of its memory.
+        self._remembered = {"contact_points": "contact_memory"}
+        if "contact_offsets" in space.spaces:
+            self._remembered["contact_offsets"] = "contact_offsets_memory"
         entries = dict(space.spaces)
-        entries["contact_memory"] = spaces.Box(points.low, points.high, points.shape, np.float32)
+        for key, memory_key in self._remembered.items():
+            box = space[key]
+            entries[memory_key] = spaces.Box(box.low, box.high, box.shape, np.float32)
         entries["contact_memory_age"] = spaces.Box(0.0, self.max_age, (1,), np.float32)
         self.observation_space = spaces.Dict(entries)
-        self._memory = np.zeros(points.shape, dtype=np.float32)
+        self._memory = {key: np.zeros(space[key].shape, np.float32) for key in self._remembered}
         self._age = self.max_age
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self._memory = np.zeros_like(self._memory)
+        self._memory = {key: np.zeros_like(value) for key, value in self._memory.items()}
         self._age = self.max_age
         return super().reset(seed=seed, options=options)
 
     def observation(self, observation: dict) -> dict:
-        points = observation["contact_points"]
-        if (points[:, 2] > 0).any():
-            self._memory = points.astype(np.float32, copy=True)
+        if (observation["contact_points"][:, 2] > 0).any():
+            self._memory = {
+                key: np.asarray(observation[key], np.float32).copy() for key in self._remembered
+            }
             self._age = 0.0
         else:
             # Before the first contact the age stays at the cap: nothing was seen.
             self._age = min(self._age + self.frame_dt, self.max_age)
         out = dict(observation)
-        out["contact_memory"] = self._memory.copy()
+        for key, memory_key in self._remembered.items():
+            out[memory_key] = self._memory[key].copy()
         out["contact_memory_age"] = np.array([self._age], dtype=np.float32)
         return out

@@ -42,7 +42,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import contact_gym  # noqa: F401  (registers the envs)
-from contact_gym.wrappers import ContactMemory, Im2ContactObservation
+from contact_gym.wrappers import ContactMemory, ContactOffsets, Im2ContactObservation
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
@@ -90,6 +90,7 @@ AGENT_SETTINGS = (
     "observe_target",
     "frame_stack",
     "contact_memory",
+    "contact_offsets",
     "recurrent",
     "task_config",
     "residual",
@@ -158,6 +159,7 @@ def make_env(
     task_config: dict[str, str] | None = None,
     residual: float | None = None,
     residual_blind_base: bool = False,
+    contact_offsets: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -176,12 +178,16 @@ def make_env(
     fraction of the action bound (:class:`~policies.residual.ResidualAction`, which adds
     ``obs["base_action"]``); None: the agent acts alone. The baseline reads the contacts the
     agent is given (the simulator's for ``ground_truth``, the observed points for ``model``,
-    none for ``none``), or none with ``residual_blind_base``.
+    none for ``none``), or none with ``residual_blind_base``. ``contact_offsets``: add
+    the contact points in the EE frame (:class:`~contact_gym.wrappers.ContactOffsets`, and
+    their memory with ``contact_memory``); needs contact observations.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
     if contact_memory and contact == "none":
         raise ValueError("contact_memory needs contact observations: contact='none' has none")
+    if contact_offsets and contact == "none":
+        raise ValueError("contact_offsets needs contact observations: contact='none' has none")
     keys = ("proprio", "ee_pixel", "target_offset") if observe_target else ("proprio", "ee_pixel")
     kwargs = {"obs_keys": keys}
     if image_size is not None:
@@ -204,6 +210,8 @@ def make_env(
         )
     elif contact == "ground_truth":
         env = Im2ContactObservation(env, source="ground_truth", **crop)
+    if contact_offsets:
+        env = ContactOffsets(env)
     if residual is not None:
         if task not in SCRIPTED_POLICIES:
             raise ValueError(
@@ -247,6 +255,7 @@ def env_from_args(args):
         args.task_config,
         args.residual,
         args.residual_blind_base,
+        args.contact_offsets,
     )
 
 
@@ -390,6 +399,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
     for key, flag, trained_as in (
         ("observe_target", "--observe-target", "without obs['target_offset']"),
         ("contact_memory", "--contact-memory", "without obs['contact_memory']"),
+        ("contact_offsets", "--contact-offsets", "without obs['contact_offsets']"),
         ("recurrent", "--recurrent", "with a feed-forward policy"),
     ):
         recorded = bool(trained.get(key, False))
@@ -631,7 +641,13 @@ def check_init_from(init: Path, args) -> None:
         if key in ("model_map", "model_weights") and args.contact != "model":
             continue
         mine, theirs = getattr(args, key), record.get(key, TRAINING_DEFAULTS.get(key))
-        if key in ("observe_target", "contact_memory", "recurrent", "residual_blind_base"):
+        if key in (
+            "observe_target",
+            "contact_memory",
+            "contact_offsets",
+            "recurrent",
+            "residual_blind_base",
+        ):
             theirs = bool(theirs)
         elif key == "frame_stack":
             theirs = int(theirs or 1)
@@ -735,6 +751,13 @@ def main(argv: list[str] | None = None) -> dict:
         "the latest frame that had any, and how long ago (s), so the policy still knows "
         "where the book touched once it is lifted; needs --contact ground_truth or model; "
         "with --eval-only, taken from the training",
+    )
+    parser.add_argument(
+        "--contact-offsets",
+        action="store_true",
+        help="add obs['contact_offsets']: the contact points in the EE frame (score, x, y, z; "
+        "m), where on the book it touches (with --contact-memory, their memory too); needs "
+        "--contact ground_truth or model; with --eval-only, taken from the training",
     )
     parser.add_argument(
         "--recurrent",
@@ -905,10 +928,12 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
     if args.timesteps < 0 or (args.timesteps == 0 and not args.bc_episodes):
         parser.error("--timesteps must be positive (0 only with --bc-episodes: the clone alone)")
-    if args.contact_memory and args.contact == "none":
-        parser.error(
-            "--contact-memory needs contact observations (--contact ground_truth or model)"
-        )
+    for flag in ("contact_memory", "contact_offsets"):
+        if getattr(args, flag) and args.contact == "none":
+            parser.error(
+                f"--{flag.replace('_', '-')} needs contact observations "
+                "(--contact ground_truth or model)"
+            )
     if args.model_weights is not None:
         # --eval-only may take --contact model from the training (checked there).
         if args.contact not in ("model", None) or (args.contact is None and not args.eval_only):
@@ -998,6 +1023,7 @@ def main(argv: list[str] | None = None) -> dict:
         observe_target=args.observe_target,
         frame_stack=args.frame_stack,
         contact_memory=args.contact_memory,
+        contact_offsets=args.contact_offsets,
         recurrent=args.recurrent,
         task_config=args.task_config,
         residual=args.residual,

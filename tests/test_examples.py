@@ -91,29 +91,45 @@ def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
         train_ppo.make_env("BookInsertion-v0", "none", (120, 160), frame_stack=0)
 
 
-def test_contact_memory_is_recorded_kept_by_eval_only_and_needs_contacts(tmp_path):
-    env = train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), contact_memory=True)
+def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_contacts(
+    tmp_path, capsys
+):
+    env = train_ppo.make_env(
+        "BookInsertion-v0", "ground_truth", (120, 160), contact_memory=True, contact_offsets=True
+    )
     assert env.observation_space["contact_memory"].shape == (5, 6)
+    assert env.observation_space["contact_offsets"].shape == (5, 4)
+    assert env.observation_space["contact_offsets_memory"].shape == (5, 4)
     env.close()
-    with pytest.raises(ValueError, match="contact_memory needs contact observations"):
-        train_ppo.make_env("BookInsertion-v0", "none", (120, 160), contact_memory=True)
-    with pytest.raises(SystemExit):
-        train_ppo.main(["--contact", "none", "--contact-memory", "--out", str(tmp_path / "x")])
+    for flag in ("contact_memory", "contact_offsets"):
+        with pytest.raises(ValueError, match=f"{flag} needs contact observations"):
+            train_ppo.make_env("BookInsertion-v0", "none", (120, 160), **{flag: True})
+        with pytest.raises(SystemExit):
+            train_ppo.main(
+                ["--contact", "none", f"--{flag.replace('_', '-')}", "--out", str(tmp_path / "x")]
+            )
     out = ["--out", str(tmp_path)]
     trained = train_ppo.main(
-        ["--contact-memory", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1"]
-        + ["--no-video", *out]
+        ["--contact-memory", "--contact-offsets", "--timesteps", "64", "--n-envs", "1"]
+        + ["--eval-episodes", "1", "--no-video", *out]
     )
-    assert trained["contact_memory"] is True
+    assert trained["contact_memory"] is True and trained["contact_offsets"] is True
     model = PPO.load(tmp_path / "model.zip", device="cpu")
-    assert "contact_memory" in model.policy.features_extractor.vec_keys
+    keys = model.policy.features_extractor.vec_keys
+    assert {"contact_memory", "contact_offsets", "contact_offsets_memory"} <= set(keys)
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
-    assert again["contact_memory"] is True
+    assert again["contact_memory"] is True and again["contact_offsets"] is True
     assert again["successes_mean_action"] == trained["successes_mean_action"]
     record = json.loads((tmp_path / "eval.json").read_text())
-    (tmp_path / "eval.json").write_text(json.dumps({**record, "contact_memory": False}))
-    with pytest.raises(ValueError, match="trained without obs\\['contact_memory'\\]"):
-        train_ppo.main(["--eval-only", "--contact-memory", "--no-video", *out])
+    for key in ("contact_memory", "contact_offsets"):
+        (tmp_path / "eval.json").write_text(json.dumps({**record, key: False}))
+        with pytest.raises(ValueError, match=f"trained without obs\\['{key}'\\]"):
+            train_ppo.main(["--eval-only", f"--{key.replace('_', '-')}", "--no-video", *out])
+    (tmp_path / "eval.json").write_text(json.dumps(record))
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--init-from", str(tmp_path), "--contact-memory", "--timesteps", "64"]
+                       + ["--out", str(tmp_path / "y")])  # fmt: skip
+    assert "trained with contact_offsets=True" in capsys.readouterr().err
 
 
 def test_residual_agent_corrects_the_scripted_baseline_and_is_evaluated_so(tmp_path, capsys):
@@ -180,7 +196,7 @@ def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path
         task="BookInsertion-v0", contact="ground_truth", image_size=(120, 160),
         model_map="probability", heatmap_crop=None, model_weights=None, observe_target=False,
         frame_stack=1, contact_memory=False, task_config={}, seed=0, residual=None,
-        residual_blind_base=False,
+        residual_blind_base=False, contact_offsets=False,
     )  # fmt: skip
     stats = VecNormalize.load(
         str(tmp_path / "vecnormalize.pkl"), DummyVecEnv([lambda: train_ppo.env_from_args(args)])

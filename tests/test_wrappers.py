@@ -7,11 +7,18 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from scipy.spatial.transform import Rotation
 
 import contact_gym  # noqa: F401
 from contact_gym.envs import ContactPandaEnv, EnvConfig
 from contact_gym.envs.book_insertion import BookInsertionEnv
-from contact_gym.wrappers import ContactMemory, Im2ContactObservation, crop_top_left
+from contact_gym.envs.contact_panda import PROPRIO_SLICES
+from contact_gym.wrappers import (
+    ContactMemory,
+    ContactOffsets,
+    Im2ContactObservation,
+    crop_top_left,
+)
 from policies.exploration import OUExplorationPolicy
 
 SMALL = {"width": 160, "height": 120}
@@ -100,12 +107,47 @@ def test_contact_memory_keeps_the_latest_touch_after_lift_off():
     env.close()
 
 
+def test_contact_offsets_are_the_points_in_the_ee_frame_and_are_remembered():
+    """Set down on the row and lifted: each offset row is its point seen from the EE (the
+    proprio pose, rotated back, gives the world point again); the book's bottom touches at
+    one EE-frame height however the arm moves; the memory keeps the last touch's offsets."""
+    env = ContactMemory(ContactOffsets(Im2ContactObservation(BookInsertionEnv(**SMALL))))
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs["contact_offsets"].shape == (5, 4) and not obs["contact_offsets"].any()
+    assert not obs["contact_offsets_memory"].any()
+    heights, last_touch = [], None
+    for t in range(30):
+        obs, *_ = env.step(np.array([0.0, 0.004 if t % 2 else -0.004, -0.02 if t < 12 else 0.02]))
+        points, offsets = obs["contact_points"], obs["contact_offsets"]
+        used = points[:, 2] > 0
+        np.testing.assert_array_equal(offsets[:, 0], points[:, 2])
+        assert not offsets[~used].any()
+        if used.any():
+            proprio = obs["proprio"].astype(np.float64)
+            w, x, y, z = proprio[PROPRIO_SLICES["ee_quat"]]
+            world = Rotation.from_quat([x, y, z, w]).apply(offsets[used, 1:])
+            world += proprio[PROPRIO_SLICES["ee_pos"]]
+            np.testing.assert_allclose(world, points[used, 3:], atol=1e-4)
+            heights.extend(offsets[used, 3])
+            last_touch = offsets.copy()
+        elif last_touch is not None:
+            np.testing.assert_array_equal(obs["contact_offsets_memory"], last_touch)
+    assert last_touch is not None and len(heights) >= 5, "the book never touched the row"
+    # Past the fingers (EE z points along them), at one height on the book whatever the
+    # frame: a rigid grasp.
+    assert min(heights) > 0.05 and np.ptp(heights) < 0.01
+    env.close()
+
+
 def test_contact_memory_rejects_bad_arguments():
     env = ContactPandaEnv(**SMALL)
     with pytest.raises(TypeError, match="contact_points"):
         ContactMemory(env)
     with pytest.raises(ValueError, match="max_age"):
         ContactMemory(Im2ContactObservation(env), max_age=0.0)
+    with pytest.raises(TypeError, match="ContactOffsets needs .*contact_points"):
+        ContactOffsets(env)
     env.close()
 
 
