@@ -263,7 +263,9 @@ class ContactOffsets(gym.ObservationWrapper):
 
     * ``obs["contact_offsets"]``: (K, 4) float32 rows of ``(score, x, y, z)``, the score of
       the row of ``obs["contact_points"]`` and its point in the EE frame,
-      ``R_ee^T (p - p_ee)`` (m); rows of score 0 (no point) are zeros.
+      ``R_ee^T (p - p_ee)`` (m); rows of score 0 (no point) are zeros, and a scored row
+      without a 3D point (the model's peak on a pixel with no depth return, whose point
+      ``contact_points`` leaves at zero) keeps its score with a zero offset.
 
     The EE pose is the env's (:meth:`ContactPandaEnv.ee_pose`) at the same frame as the
     points. Put it right after :class:`Im2ContactObservation`, before
@@ -291,8 +293,9 @@ class ContactOffsets(gym.ObservationWrapper):
         offsets = np.zeros((len(points), 4), dtype=np.float32)
         used = points[:, 2] > 0
         offsets[used, 0] = points[used, 2]
+        located = used & points[:, 3:].any(axis=1)
         # Row vectors: (p - p_ee) R is R^T (p - p_ee) for each row.
-        offsets[used, 1:] = (points[used, 3:] - pos) @ rot.reshape(3, 3)
+        offsets[located, 1:] = (points[located, 3:] - pos) @ rot.reshape(3, 3)
         out = dict(observation)
         out["contact_offsets"] = offsets
         return out

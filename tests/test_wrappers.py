@@ -140,6 +140,19 @@ def test_contact_offsets_are_the_points_in_the_ee_frame_and_are_remembered():
     env.close()
 
 
+def test_contact_offsets_leave_a_point_without_depth_at_zero():
+    env = ContactOffsets(Im2ContactObservation(BookInsertionEnv(**SMALL)))
+    obs, _ = env.reset(seed=0)
+    points = np.zeros((5, 6), np.float32)
+    points[0] = (0.5, 0.5, 0.8, 0.6, 0.1, 0.3)  # a located peak
+    points[1, :3] = (0.4, 0.4, 0.6)  # a peak on a pixel with no depth return
+    offsets = env.observation({**obs, "contact_points": points})["contact_offsets"]
+    assert offsets[0, 0] == pytest.approx(0.8) and np.abs(offsets[0, 1:]).sum() > 0
+    np.testing.assert_array_equal(offsets[1], np.float32([0.6, 0.0, 0.0, 0.0]))
+    assert not offsets[2:].any()
+    env.close()
+
+
 def test_contact_memory_rejects_bad_arguments():
     env = ContactPandaEnv(**SMALL)
     with pytest.raises(TypeError, match="contact_points"):
