@@ -253,6 +253,18 @@ class Im2ContactObservation(gym.ObservationWrapper):
         }
 
 
+def _contact_points_space(env: gym.Env, wrapper: str) -> spaces.Dict:
+    """``env``'s Dict observation space; ``TypeError`` naming ``wrapper`` if it has no
+    ``contact_points``."""
+    space = env.observation_space
+    if not isinstance(space, spaces.Dict) or "contact_points" not in space.spaces:
+        raise TypeError(
+            f"{wrapper} needs a Dict observation with 'contact_points' (wrap the env in "
+            "Im2ContactObservation first)"
+        )
+    return space
+
+
 class ContactOffsets(gym.ObservationWrapper):
     """Add the contact points in the EE frame: where on the held object it touches.
 
@@ -274,12 +286,7 @@ class ContactOffsets(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        space = env.observation_space
-        if not isinstance(space, spaces.Dict) or "contact_points" not in space.spaces:
-            raise TypeError(
-                "ContactOffsets needs a Dict observation with 'contact_points' (wrap the env "
-                "in Im2ContactObservation first)"
-            )
+        space = _contact_points_space(env, "ContactOffsets")
         k = space["contact_points"].shape[0]
         entries = dict(space.spaces)
         entries["contact_offsets"] = spaces.Box(-1e3, 1e3, (k, 4), np.float32)
@@ -328,12 +335,7 @@ class ContactMemory(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env, max_age: float = 2.0):
         super().__init__(env)
-        space = env.observation_space
-        if not isinstance(space, spaces.Dict) or "contact_points" not in space.spaces:
-            raise TypeError(
-                "ContactMemory needs a Dict observation with 'contact_points' (wrap the env "
-                "in Im2ContactObservation first)"
-            )
+        space = _contact_points_space(env, "ContactMemory")
         if not max_age > 0:
             raise ValueError(f"max_age must be positive (s), got {max_age}")
         self.max_age = float(max_age)
