@@ -98,6 +98,14 @@ AGENT_SETTINGS = (
 )
 #: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
 SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
+#: The on/off switches of ``AGENT_SETTINGS`` (absent from an older eval.json: off).
+SWITCH_SETTINGS = (
+    "observe_target",
+    "contact_memory",
+    "contact_offsets",
+    "recurrent",
+    "residual_blind_base",
+)
 
 
 def parse_task_config(items: list[str] | None) -> dict[str, str]:
@@ -641,13 +649,7 @@ def check_init_from(init: Path, args) -> None:
         if key in ("model_map", "model_weights") and args.contact != "model":
             continue
         mine, theirs = getattr(args, key), record.get(key, TRAINING_DEFAULTS.get(key))
-        if key in (
-            "observe_target",
-            "contact_memory",
-            "contact_offsets",
-            "recurrent",
-            "residual_blind_base",
-        ):
+        if key in SWITCH_SETTINGS:
             theirs = bool(theirs)
         elif key == "frame_stack":
             theirs = int(theirs or 1)
