@@ -19,6 +19,8 @@ ground truth (the paper's matching: Hungarian, matches under 15 px).
 any, so that a policy without memory still knows where the held object last touched after
 it has been lifted off. :class:`ContactOffsets` expresses the points in the EE frame, where
 a point on the held object keeps its coordinates however the arm moves.
+:class:`FrameStackKeys` stacks the last frames of chosen keys only (the vectors, not the
+heatmap).
 """
 
 from __future__ import annotations
@@ -372,3 +374,84 @@ class ContactMemory(gym.ObservationWrapper):
             out[memory_key] = self._memory[key].copy()
         out["contact_memory_age"] = np.array([self._age], dtype=np.float32)
         return out
+
+
+class FrameStackKeys(gym.Wrapper):
+    """The last ``stack_size`` frames of chosen keys of a Dict observation, oldest first;
+    every other key as in the current frame.
+
+    gymnasium's ``FrameStackObservation`` stacks every key. With a contact heatmap among
+    them the heatmap's frames are nearly all of an observation's bytes (96% of 8 frames of
+    the book tasks' 45x55 heatmap and vectors: 79 of 82 kB), while the proprioception and contact
+    points carry the history a memoryless policy lacks; stacking only those keeps
+    demonstrations and rollout buffers several times smaller. A stacked key's entry is
+    ``(stack_size, *shape)``, its bounds repeated, as ``FrameStackObservation`` gives it;
+    at the start of an episode the reset frame fills the stack (its
+    ``padding_type="reset"``).
+
+    Parameters
+    ----------
+    env:
+        An env with a Dict observation space of Box entries.
+    stack_size:
+        Frames per stacked key, at least 2.
+    keys:
+        The keys to stack; None: all.
+    exclude:
+        Keys not to stack even if ``keys`` names them or is None (e.g. ``("contact_heatmap",)``).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        stack_size: int,
+        keys: tuple[str, ...] | list[str] | None = None,
+        exclude: tuple[str, ...] | list[str] = (),
+    ):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict):
+            raise TypeError(f"FrameStackKeys needs a Dict observation space, got {space}")
+        if int(stack_size) != stack_size or stack_size < 2:
+            raise ValueError(f"stack_size must be an integer of at least 2, got {stack_size}")
+        names = list(space.spaces)
+        for key in [*(keys or ()), *exclude]:
+            if key not in space.spaces:
+                raise ValueError(f"FrameStackKeys: no observation key {key!r} (keys: {names})")
+        self.stack_size = int(stack_size)
+        self.keys = tuple(k for k in (names if keys is None else keys) if k not in exclude)
+        if not self.keys:
+            raise ValueError("FrameStackKeys: no key left to stack")
+        entries = dict(space.spaces)
+        for key in self.keys:
+            box = space[key]
+            if not isinstance(box, spaces.Box):
+                raise TypeError(f"FrameStackKeys stacks Box entries; {key!r} is {box}")
+            low = np.broadcast_to(box.low, (self.stack_size, *box.shape))
+            high = np.broadcast_to(box.high, (self.stack_size, *box.shape))
+            entries[key] = spaces.Box(low, high, dtype=box.dtype)
+        self.observation_space = spaces.Dict(entries)
+        self._frames: dict[str, list[np.ndarray]] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._frames = {k: [np.array(obs[k])] * self.stack_size for k in self.keys}
+        return self._stacked(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        for key in self.keys:
+            self._frames[key] = [*self._frames[key][1:], np.array(obs[key])]
+        return self._stacked(obs), reward, terminated, truncated, info
+
+    def _stacked(self, obs: dict) -> dict:
+        out = dict(obs)
+        for key in self.keys:
+            out[key] = np.stack(self._frames[key]).astype(
+                self.observation_space[key].dtype, copy=False
+            )
+        return out
+
+    def newest(self, obs: dict) -> dict:
+        """The current frame of a stacked observation: each stacked key's last entry."""
+        return {k: (v[-1] if k in self.keys else v) for k, v in obs.items()}

@@ -42,7 +42,12 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import contact_gym  # noqa: F401  (registers the envs)
-from contact_gym.wrappers import ContactMemory, ContactOffsets, Im2ContactObservation
+from contact_gym.wrappers import (
+    ContactMemory,
+    ContactOffsets,
+    FrameStackKeys,
+    Im2ContactObservation,
+)
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
@@ -89,6 +94,7 @@ AGENT_SETTINGS = (
     "heatmap_crop",
     "observe_target",
     "frame_stack",
+    "stack_vectors_only",
     "contact_memory",
     "contact_offsets",
     "recurrent",
@@ -101,6 +107,7 @@ SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
 #: The on/off switches of ``AGENT_SETTINGS`` (absent from an older eval.json: off).
 SWITCH_SETTINGS = (
     "observe_target",
+    "stack_vectors_only",
     "contact_memory",
     "contact_offsets",
     "recurrent",
@@ -168,6 +175,7 @@ def make_env(
     residual: float | None = None,
     residual_blind_base: bool = False,
     contact_offsets: bool = False,
+    stack_vectors_only: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -189,9 +197,16 @@ def make_env(
     none for ``none``), or none with ``residual_blind_base``. ``contact_offsets``: add
     the contact points in the EE frame (:class:`~contact_gym.wrappers.ContactOffsets`, and
     their memory with ``contact_memory``); needs contact observations.
+    ``stack_vectors_only``: with ``frame_stack``, stack every key but the heatmap, which
+    stays the current frame's (:class:`~contact_gym.wrappers.FrameStackKeys`): with 8 frames
+    of the book tasks' ground-truth observations 13 kB a frame instead of 82 kB.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
+    if stack_vectors_only and frame_stack < 2:
+        raise ValueError(
+            "stack_vectors_only chooses what frame_stack stacks: it needs frame_stack >= 2"
+        )
     if contact_memory and contact == "none":
         raise ValueError("contact_memory needs contact observations: contact='none' has none")
     if contact_offsets and contact == "none":
@@ -237,9 +252,21 @@ def make_env(
         env = RescaleAction(env, -ones, ones)
     if contact_memory:
         env = ContactMemory(env)
-    if frame_stack > 1:
+    if frame_stack > 1 and stack_vectors_only:
+        maps = tuple(k for k in MAP_KEYS if k in env.observation_space.spaces)
+        env = FrameStackKeys(env, frame_stack, exclude=maps)
+    elif frame_stack > 1:
         env = FrameStackObservation(env, frame_stack, padding_type="reset")
     return env
+
+
+def newest_frame(env: gym.Env, obs: dict) -> dict:
+    """The current frame of ``env``'s (possibly frame-stacked) observation ``obs``."""
+    if isinstance(env, FrameStackKeys):
+        return env.newest(obs)
+    if isinstance(env, FrameStackObservation):
+        return {k: v[-1] for k, v in obs.items()}
+    return obs
 
 
 def default_image_size(args) -> tuple[int, int]:
@@ -264,6 +291,7 @@ def env_from_args(args):
         args.residual,
         args.residual_blind_base,
         args.contact_offsets,
+        args.stack_vectors_only,
     )
 
 
@@ -408,6 +436,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
         ("observe_target", "--observe-target", "without obs['target_offset']"),
         ("contact_memory", "--contact-memory", "without obs['contact_memory']"),
         ("contact_offsets", "--contact-offsets", "without obs['contact_offsets']"),
+        ("stack_vectors_only", "--stack-vectors-only", "with every key stacked"),
         ("recurrent", "--recurrent", "with a feed-forward policy"),
     ):
         recorded = bool(trained.get(key, False))
@@ -546,7 +575,7 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
     if args.frame_stack > 1:
         # The scripted baseline acts on the current frame: the newest of the stack.
         def teacher(obs: dict, info: dict) -> np.ndarray:
-            return scripted({k: v[-1] for k, v in obs.items()}, info)
+            return scripted(newest_frame(env, obs), info)
     else:
         teacher = scripted
     first = DEMO_SEED_BASE + DEMO_SEEDS_PER_TRAINING_SEED * args.seed
@@ -747,6 +776,13 @@ def main(argv: list[str] | None = None) -> dict:
         "the current one; the policy has no other memory); with --eval-only, the training's",
     )
     parser.add_argument(
+        "--stack-vectors-only",
+        action="store_true",
+        help="with --frame-stack: stack every key but the contact heatmap, which stays the "
+        "current frame's (8 frames on the book tasks: 13 kB a frame instead of 82 kB, for --bc-episodes); "
+        "with --eval-only, taken from the training",
+    )
+    parser.add_argument(
         "--contact-memory",
         action="store_true",
         help="add obs['contact_memory'] and obs['contact_memory_age']: the contact points of "
@@ -890,6 +926,10 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(str(err))
     if args.frame_stack is not None and args.frame_stack < 1:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
+    if args.stack_vectors_only and not args.eval_only and (args.frame_stack or 1) < 2:
+        parser.error(
+            "--stack-vectors-only chooses what --frame-stack stacks: it needs --frame-stack 2 or more"
+        )
     if args.residual is not None and not 0 < args.residual <= 2:
         parser.error(f"--residual {args.residual}: must be in (0, 2] (fraction of the bound)")
     if args.residual_blind_base and args.residual is None and not args.eval_only:
@@ -1024,6 +1064,7 @@ def main(argv: list[str] | None = None) -> dict:
         heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
         observe_target=args.observe_target,
         frame_stack=args.frame_stack,
+        stack_vectors_only=args.stack_vectors_only,
         contact_memory=args.contact_memory,
         contact_offsets=args.contact_offsets,
         recurrent=args.recurrent,

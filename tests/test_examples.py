@@ -91,6 +91,67 @@ def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
         train_ppo.make_env("BookInsertion-v0", "none", (120, 160), frame_stack=0)
 
 
+def test_stack_vectors_only_is_recorded_kept_by_eval_only_and_needs_a_stack(tmp_path, capsys):
+    """``--frame-stack 3 --stack-vectors-only``: the vectors hold 3 frames, the heatmap only
+    the current one (one CNN channel), in a fraction of the bytes; recorded, kept and
+    checked like the other switches; refused without a stack."""
+    env = train_ppo.make_env(
+        "BookInsertion-v0", "ground_truth", (120, 160), frame_stack=3, stack_vectors_only=True
+    )
+    space = env.observation_space
+    assert space["contact_heatmap"].shape == (45, 55) and space["proprio"].shape == (3, 21)
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(np.ones(3, np.float32))
+    newest = train_ppo.newest_frame(env, obs)
+    assert newest["proprio"].shape == (21,) and newest["contact_heatmap"].shape == (45, 55)
+    env.close()
+
+    def frame_bytes(env) -> int:
+        return sum(
+            int(np.prod(box.shape)) * box.dtype.itemsize for box in env.observation_space.values()
+        )
+
+    every = train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), frame_stack=8)
+    vectors = train_ppo.make_env(
+        "BookInsertion-v0", "ground_truth", (120, 160), frame_stack=8, stack_vectors_only=True
+    )
+    assert frame_bytes(vectors) * 5 < frame_bytes(every)
+    every.close()
+    vectors.close()
+    with pytest.raises(ValueError, match="stack_vectors_only .* needs frame_stack >= 2"):
+        train_ppo.make_env("BookInsertion-v0", "none", (120, 160), stack_vectors_only=True)
+    out = ["--out", str(tmp_path)]
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--stack-vectors-only", *base, "--out", str(tmp_path / "bad")])
+    assert "--stack-vectors-only chooses what --frame-stack stacks" in capsys.readouterr().err
+    trained = train_ppo.main(["--frame-stack", "3", "--stack-vectors-only", *base, *out])
+    assert trained["frame_stack"] == 3 and trained["stack_vectors_only"] is True
+    model = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert model.policy.features_extractor.cnns["contact_heatmap"][0].in_channels == 1
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["stack_vectors_only"] is True and again["frame_stack"] == 3
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    # An agent trained on every key stacked refuses the switch, and --init-from checks it.
+    full = tmp_path / "full"
+    train_ppo.main(["--frame-stack", "3", *base, "--out", str(full)])
+    with pytest.raises(ValueError, match="trained with every key stacked"):
+        train_ppo.main(["--eval-only", "--stack-vectors-only", "--no-video", "--out", str(full)])
+    with pytest.raises(SystemExit):
+        train_ppo.main(
+            ["--frame-stack", "3", "--stack-vectors-only", "--init-from", str(full), *base]
+            + ["--out", str(tmp_path / "init")]
+        )
+    assert "stack_vectors_only=False" in capsys.readouterr().err
+    # The scripted teacher acts on the newest frame of the stacked vectors.
+    cloned = train_ppo.main(
+        ["--bc-episodes", "1", "--bc-epochs", "1", "--timesteps", "0", "--frame-stack", "2"]
+        + ["--stack-vectors-only", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+        + ["--out", str(tmp_path / "cloned")]
+    )
+    assert cloned["bc"]["frames"] > 0 and cloned["bc"]["teacher_success_rate"] == 1.0
+
+
 def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_contacts(
     tmp_path, capsys
 ):

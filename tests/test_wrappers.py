@@ -16,6 +16,7 @@ from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from contact_gym.wrappers import (
     ContactMemory,
     ContactOffsets,
+    FrameStackKeys,
     Im2ContactObservation,
     crop_top_left,
 )
@@ -150,6 +151,58 @@ def test_contact_offsets_leave_a_point_without_depth_at_zero():
     assert offsets[0, 0] == pytest.approx(0.8) and np.abs(offsets[0, 1:]).sum() > 0
     np.testing.assert_array_equal(offsets[1], np.float32([0.6, 0.0, 0.0, 0.0]))
     assert not offsets[2:].any()
+    env.close()
+
+
+def test_frame_stack_keys_stacks_as_gymnasium_does_and_leaves_the_rest_current():
+    """Step for step, the stacked keys equal gymnasium's FrameStackObservation of the same
+    episode (values and spaces), and the excluded heatmap is the current frame's."""
+    stacked = FrameStackKeys(
+        Im2ContactObservation(BookInsertionEnv(**SMALL)), 3, exclude=("contact_heatmap",)
+    )
+    reference = gym.wrappers.FrameStackObservation(
+        Im2ContactObservation(BookInsertionEnv(**SMALL)), 3, padding_type="reset"
+    )
+    check_env(stacked, skip_render_check=True)
+    assert "contact_heatmap" not in stacked.keys and "proprio" in stacked.keys
+    for key in stacked.keys:
+        assert stacked.observation_space[key] == reference.observation_space[key], key
+    assert (
+        stacked.observation_space["contact_heatmap"]
+        == stacked.env.observation_space["contact_heatmap"]
+    )
+    obs, _ = stacked.reset(seed=3)
+    ref, _ = reference.reset(seed=3)
+    touched = False
+    for t in range(12):
+        for key in stacked.keys:
+            np.testing.assert_array_equal(obs[key], ref[key], err_msg=f"{key} at frame {t}")
+        np.testing.assert_array_equal(obs["contact_heatmap"], ref["contact_heatmap"][-1])
+        assert stacked.observation_space.contains(obs)
+        touched |= bool(obs["contact_heatmap"].any())
+        newest = stacked.newest(obs)
+        np.testing.assert_array_equal(newest["proprio"], ref["proprio"][-1])
+        assert newest["contact_heatmap"] is obs["contact_heatmap"]
+        action = np.array([0.0, 0.01 * (t % 3 - 1), -0.02], np.float32)
+        obs, *_ = stacked.step(action)
+        ref, *_ = reference.step(action)
+    assert touched, "the book never touched the row: the heatmap was never checked"
+    # The vectors carry the history: 3 proprio frames, all different once the arm moved.
+    assert not np.array_equal(obs["proprio"][0], obs["proprio"][2])
+    stacked.close()
+    reference.close()
+
+
+def test_frame_stack_keys_rejects_bad_arguments():
+    env = Im2ContactObservation(BookInsertionEnv(**SMALL))
+    with pytest.raises(ValueError, match="stack_size must be an integer of at least 2"):
+        FrameStackKeys(env, 1)
+    with pytest.raises(ValueError, match="no observation key 'heatmap'"):
+        FrameStackKeys(env, 2, exclude=("heatmap",))
+    with pytest.raises(ValueError, match="no key left to stack"):
+        FrameStackKeys(env, 2, keys=("proprio",), exclude=("proprio",))
+    with pytest.raises(TypeError, match="needs a Dict observation space"):
+        FrameStackKeys(gym.make("CartPole-v1"), 2)
     env.close()
 
 
