@@ -327,8 +327,8 @@ def evaluate(
 
     The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
     stall where the task needs a search, so both are reported. Its samples are seeded by the
-    episode's seed, so evaluating a saved agent again gives the same result. A recurrent policy carries
-    its LSTM state through each episode and starts every episode from zeros.
+    episode's seed, so evaluating a saved agent again gives the same result. A recurrent
+    policy carries its LSTM state through each episode and starts every episode from zeros.
     """
     venv = DummyVecEnv([lambda: env_from_args(args)])
     venv = VecNormalize(
@@ -779,8 +779,8 @@ def main(argv: list[str] | None = None) -> dict:
         "--stack-vectors-only",
         action="store_true",
         help="with --frame-stack: stack every key but the contact heatmap, which stays the "
-        "current frame's (8 frames on the book tasks: 13 kB a frame instead of 82 kB, for --bc-episodes); "
-        "with --eval-only, taken from the training",
+        "current frame's (8 frames on the book tasks: 13 kB a frame instead of 82 kB, for "
+        "--bc-episodes); with --eval-only, taken from the training",
     )
     parser.add_argument(
         "--contact-memory",
@@ -928,7 +928,8 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--frame-stack {args.frame_stack}: must be at least 1")
     if args.stack_vectors_only and not args.eval_only and (args.frame_stack or 1) < 2:
         parser.error(
-            "--stack-vectors-only chooses what --frame-stack stacks: it needs --frame-stack 2 or more"
+            "--stack-vectors-only chooses what --frame-stack stacks: it needs --frame-stack 2 "
+            "or more"
         )
     if args.residual is not None and not 0 < args.residual <= 2:
         parser.error(f"--residual {args.residual}: must be in (0, 2] (fraction of the bound)")

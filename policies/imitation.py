@@ -490,16 +490,17 @@ class CloneRegularizer(BaseCallback):
         self.history: list[tuple[float, float]] = []  # (weight, mean NLL) per update
 
     def _on_training_start(self) -> None:
-        self._epochs_seen = self.model._n_updates  # PPO counts optimization epochs
+        self._rollouts = 0  # rollouts started in this learn() call
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_start(self) -> None:
-        # Called before every rollout: from the second on, a PPO update has just run.
-        if self.model._n_updates == self._epochs_seen:
+        # SB3's on-policy loop alternates collect_rollouts and train(): every rollout but
+        # the first of a learn() call starts right after an update.
+        self._rollouts += 1
+        if self._rollouts == 1:
             return
-        self._epochs_seen = self.model._n_updates
         self.updates += 1
         weight = self.coef * self.decay ** (self.updates - 1)
         if weight == 0:

@@ -257,7 +257,7 @@ def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path
         task="BookInsertion-v0", contact="ground_truth", image_size=(120, 160),
         model_map="probability", heatmap_crop=None, model_weights=None, observe_target=False,
         frame_stack=1, contact_memory=False, task_config={}, seed=0, residual=None,
-        residual_blind_base=False, contact_offsets=False,
+        residual_blind_base=False, contact_offsets=False, stack_vectors_only=False,
     )  # fmt: skip
     stats = VecNormalize.load(
         str(tmp_path / "vecnormalize.pkl"), DummyVecEnv([lambda: train_ppo.env_from_args(args)])
