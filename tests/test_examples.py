@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
+import gap_side_probe  # noqa: E402
 import rollout  # noqa: E402
 import train_ppo  # noqa: E402
 
@@ -479,3 +480,26 @@ def test_rollout_with_model_predictions(tmp_path):
     )
     assert (tmp_path / "rollout.mp4").stat().st_size > 0
     assert cv2.imread(str(tmp_path / "contact_sheet.png")) is not None
+
+
+def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not():
+    """The probe's cross-validated accuracy is ~1 where a feature decides the label and ~0.5
+    on noise; the first touches it collects hold the agent's proprioception."""
+    rng = np.random.default_rng(0)
+    groups = np.repeat(np.arange(60), 2)
+    signal = rng.normal(size=(120, 3))
+    labels = signal[:, 1] > 0
+    assert gap_side_probe.probe_accuracy(signal, labels, groups) > 0.95
+    noise = rng.normal(size=(120, 3))
+    assert 0.3 < gap_side_probe.probe_accuracy(noise, labels, groups) < 0.7
+    with pytest.raises(ValueError, match="both labels"):
+        gap_side_probe.probe_accuracy(signal, np.ones(120, bool), groups)
+    touches = gap_side_probe.first_edge_touches(
+        "BookInsertionNoSlide-v0", list(range(6)), progress=False
+    )
+    n = len(touches.seeds)
+    assert 0 < n <= 6 and touches.features.shape == (n, 25)
+    assert touches.gap_plus_y.shape == touches.contacts_plus_y.shape == (n,)
+    assert np.abs(touches.features[:, 17:21]).max() <= 1.0  # an EE quaternion in the proprio
+    with pytest.raises(SystemExit):
+        gap_side_probe.main(["--episodes", "1"])
