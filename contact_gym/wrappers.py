@@ -20,7 +20,7 @@ any, so that a policy without memory still knows where the held object last touc
 it has been lifted off. :class:`ContactOffsets` expresses the points in the EE frame, where
 a point on the held object keeps its coordinates however the arm moves.
 :class:`FrameStackKeys` stacks the last frames of chosen keys only (the vectors, not the
-heatmap).
+heatmap). :class:`MaskProprio` zeroes parts of the proprioception (the joint velocities).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from gymnasium import spaces
 
 from contact_gym.contacts import heatmap as contact_heatmap
 from contact_gym.contacts import pixel_map
+from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from perception.metrics import MetricsConfig, match
 
 SOURCES = ("ground_truth", "model")
@@ -455,3 +456,38 @@ class FrameStackKeys(gym.Wrapper):
     def newest(self, obs: dict) -> dict:
         """The current frame of a stacked observation: each stacked key's last entry."""
         return {k: (v[-1] if k in self.keys else v) for k, v in obs.items()}
+
+
+class MaskProprio(gym.ObservationWrapper):
+    """Zero named parts of ``obs["proprio"]`` (``PROPRIO_SLICES``: ``"qpos"``, ``"qvel"``,
+    ``"ee_pos"``, ``"ee_quat"``), keeping its shape.
+
+    At a book's first touch on a neighbour's edge the joint velocities tell the side of the
+    gap nearly as often as the contacts do (``examples/gap_side_probe.py``): an agent
+    without contact observations feels the touch through its arm. Masking ``"qvel"`` takes
+    that channel away from every agent alike, so the contacts are what shows the touch. The
+    shape stays, so code that reads the other parts by their slices (the scripted
+    baselines) reads them unchanged.
+    """
+
+    def __init__(self, env: gym.Env, parts: tuple[str, ...] | list[str] = ("qvel",)):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "proprio" not in space.spaces:
+            raise TypeError("MaskProprio needs a Dict observation with 'proprio'")
+        unknown = [p for p in parts if p not in PROPRIO_SLICES]
+        if unknown or not parts:
+            raise ValueError(
+                f"MaskProprio parts must be some of {sorted(PROPRIO_SLICES)}, got {list(parts)}"
+            )
+        self.parts = tuple(parts)
+        self._mask = np.ones(space["proprio"].shape, bool)
+        for part in self.parts:
+            self._mask[PROPRIO_SLICES[part]] = False
+
+    def observation(self, observation: dict) -> dict:
+        out = dict(observation)
+        out["proprio"] = np.where(self._mask, observation["proprio"], 0).astype(
+            observation["proprio"].dtype
+        )
+        return out

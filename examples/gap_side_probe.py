@@ -4,7 +4,8 @@ On the BookInsertion tasks a book set down beside the gap rests on a neighbour's
 the side of the gap is what the scripted policy reads from where the book is supported
 (``BookInsertionPolicy.gap_from_touch``). An agent without contact observations sees only
 ``obs["proprio"]`` (joint angles, joint velocities, EE pose) and the noisy estimate
-``obs["task"]``. This script runs the scripted policy (with the simulator's contacts) and,
+``obs["task"]`` (and, with ``--observe-target`` in ``train_ppo.py``, the impedance
+target's lead ``obs["target_offset"]``). This script runs the scripted policy (with the simulator's contacts) and,
 at the first touching frame of each episode that lands on an edge, records the true side of
 the gap (+y or -y of the book's bottom centre), the side the contacts show, and those
 observations; it then fits a logistic regression on each group of features (5-fold
@@ -44,6 +45,8 @@ FEATURE_GROUPS = {
     "joint angles (7)": PROPRIO_SLICES["qpos"],
     "EE pose (7)": slice(PROPRIO_SLICES["ee_pos"].start, PROPRIO_SLICES["ee_quat"].stop),
     "estimate relative to the EE (4)": slice(21, 25),
+    "impedance target's lead (3)": slice(25, 28),
+    "proprio without joint velocities, and the lead": np.r_[0:7, 14:21, 25:28],
 }
 
 
@@ -51,7 +54,8 @@ FEATURE_GROUPS = {
 class FirstTouches:
     """One row per episode whose first touching frame lands on an edge."""
 
-    features: np.ndarray  # (N, 25): obs["proprio"], then obs["task"] minus the EE (x, y, -, z)
+    # (N, 28): obs["proprio"], obs["task"] minus the EE (x, y, -, z), obs["target_offset"]
+    features: np.ndarray
     gap_plus_y: np.ndarray  # (N,) bool: the gap lies on the +y side of the book's bottom
     contacts_plus_y: np.ndarray  # (N,) bool: the side the contacts show
     seeds: np.ndarray  # (N,) the episode's seed
@@ -62,7 +66,8 @@ def first_edge_touches(
 ) -> FirstTouches:
     """Run the scripted policy on ``seeds``; keep each episode's first touching frame if the
     book rests there on an edge (the contacts show a side) and is not yet in the gap."""
-    env = gym.make(task, height=image_size[0], width=image_size[1])
+    keys = ("proprio", "ee_pixel", "target_offset")
+    env = gym.make(task, height=image_size[0], width=image_size[1], obs_keys=keys)
     policy = BookInsertionPolicy.for_env(env.unwrapped)
     rows, truth, read, kept = [], [], [], []
     for seed in tqdm(seeds, desc="episodes", disable=not progress):
@@ -81,7 +86,7 @@ def first_edge_touches(
                 in_gap = book.insertion_depth(book.book_bottom()[0]) > 0
                 if aim is not None and not in_gap:
                     estimate = np.asarray(obs["task"], float) - [ee[0], ee[1], 0.0, ee[2]]
-                    rows.append(np.concatenate([obs["proprio"], estimate]))
+                    rows.append(np.concatenate([obs["proprio"], estimate, obs["target_offset"]]))
                     truth.append(book.params.gap_y > bottom_y)
                     read.append(aim > bottom_y)
                     kept.append(seed)
@@ -90,7 +95,7 @@ def first_edge_touches(
             done = terminated or truncated
     env.close()
     return FirstTouches(
-        np.asarray(rows, float).reshape(-1, 25),
+        np.asarray(rows, float).reshape(-1, 28),
         np.asarray(truth, bool),
         np.asarray(read, bool),
         np.asarray(kept, int),
@@ -173,10 +178,10 @@ def main(argv: list[str] | None = None) -> dict:
             touches.features[:, columns], touches.gap_plus_y, touches.seeds
         )
     print(f"{args.task}: {n} first touches on an edge in {args.episodes} episodes")
-    print(f"  {'the contacts (the scripted read)':<36} {result['contacts']:.1%}")
-    print(f"  {'always the commoner side':<36} {result['commoner_side']:.1%}")
+    print(f"  {'the contacts (the scripted read)':<58} {result['contacts']:.1%}")
+    print(f"  {'always the commoner side':<58} {result['commoner_side']:.1%}")
     for name, accuracy in result["probes"].items():
-        print(f"  {'logistic probe, ' + name:<36} {accuracy:.1%}")
+        print(f"  {'logistic probe, ' + name:<58} {accuracy:.1%}")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2))

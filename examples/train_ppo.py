@@ -47,6 +47,7 @@ from contact_gym.wrappers import (
     ContactOffsets,
     FrameStackKeys,
     Im2ContactObservation,
+    MaskProprio,
 )
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
@@ -95,6 +96,7 @@ AGENT_SETTINGS = (
     "observe_target",
     "frame_stack",
     "stack_vectors_only",
+    "hide_joint_velocities",
     "contact_memory",
     "contact_offsets",
     "recurrent",
@@ -108,6 +110,7 @@ SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
 SWITCH_SETTINGS = (
     "observe_target",
     "stack_vectors_only",
+    "hide_joint_velocities",
     "contact_memory",
     "contact_offsets",
     "recurrent",
@@ -176,6 +179,7 @@ def make_env(
     residual_blind_base: bool = False,
     contact_offsets: bool = False,
     stack_vectors_only: bool = False,
+    hide_joint_velocities: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -200,6 +204,9 @@ def make_env(
     ``stack_vectors_only``: with ``frame_stack``, stack every key but the heatmap, which
     stays the current frame's (:class:`~contact_gym.wrappers.FrameStackKeys`): with 8 frames
     of the book tasks' ground-truth observations 13 kB a frame instead of 82 kB.
+    ``hide_joint_velocities``: zero the joint velocities in ``obs["proprio"]``
+    (:class:`~contact_gym.wrappers.MaskProprio`), which tell a touch's side as the
+    contacts do; the baselines behind ``residual`` still read them.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -252,6 +259,8 @@ def make_env(
         env = RescaleAction(env, -ones, ones)
     if contact_memory:
         env = ContactMemory(env)
+    if hide_joint_velocities:
+        env = MaskProprio(env, ("qvel",))
     if frame_stack > 1 and stack_vectors_only:
         maps = tuple(k for k in MAP_KEYS if k in env.observation_space.spaces)
         env = FrameStackKeys(env, frame_stack, exclude=maps)
@@ -292,6 +301,7 @@ def env_from_args(args):
         args.residual_blind_base,
         args.contact_offsets,
         args.stack_vectors_only,
+        args.hide_joint_velocities,
     )
 
 
@@ -437,6 +447,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
         ("contact_memory", "--contact-memory", "without obs['contact_memory']"),
         ("contact_offsets", "--contact-offsets", "without obs['contact_offsets']"),
         ("stack_vectors_only", "--stack-vectors-only", "with every key stacked"),
+        ("hide_joint_velocities", "--hide-joint-velocities", "with the joint velocities"),
         ("recurrent", "--recurrent", "with a feed-forward policy"),
     ):
         recorded = bool(trained.get(key, False))
@@ -783,6 +794,13 @@ def main(argv: list[str] | None = None) -> dict:
         "--bc-episodes); with --eval-only, taken from the training",
     )
     parser.add_argument(
+        "--hide-joint-velocities",
+        action="store_true",
+        help="zero the joint velocities in obs['proprio'], which tell the side of a touch "
+        "nearly as the contacts do (examples/gap_side_probe.py); with --eval-only, taken from "
+        "the training",
+    )
+    parser.add_argument(
         "--contact-memory",
         action="store_true",
         help="add obs['contact_memory'] and obs['contact_memory_age']: the contact points of "
@@ -1066,6 +1084,7 @@ def main(argv: list[str] | None = None) -> dict:
         observe_target=args.observe_target,
         frame_stack=args.frame_stack,
         stack_vectors_only=args.stack_vectors_only,
+        hide_joint_velocities=args.hide_joint_velocities,
         contact_memory=args.contact_memory,
         contact_offsets=args.contact_offsets,
         recurrent=args.recurrent,

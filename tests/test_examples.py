@@ -153,6 +153,27 @@ def test_stack_vectors_only_is_recorded_kept_by_eval_only_and_needs_a_stack(tmp_
     assert cloned["bc"]["frames"] > 0 and cloned["bc"]["teacher_success_rate"] == 1.0
 
 
+def test_hide_joint_velocities_is_recorded_and_kept_by_eval_only(tmp_path):
+    env = train_ppo.make_env("BookInsertion-v0", "none", (120, 160), hide_joint_velocities=True)
+    env.reset(seed=0)
+    obs, *_ = env.step(np.ones(3, np.float32))
+    assert not obs["proprio"][7:14].any() and obs["proprio"][14:17].any()
+    env.close()
+    out = ["--out", str(tmp_path)]
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    trained = train_ppo.main(["--hide-joint-velocities", "--contact", "none", *base, *out])
+    assert trained["hide_joint_velocities"] is True
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["hide_joint_velocities"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+    plain = tmp_path / "plain"
+    train_ppo.main(["--contact", "none", *base, "--out", str(plain)])
+    with pytest.raises(ValueError, match="trained with the joint velocities"):
+        train_ppo.main(
+            ["--eval-only", "--hide-joint-velocities", "--no-video", "--out", str(plain)]
+        )
+
+
 def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_contacts(
     tmp_path, capsys
 ):
@@ -259,6 +280,7 @@ def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path
         model_map="probability", heatmap_crop=None, model_weights=None, observe_target=False,
         frame_stack=1, contact_memory=False, task_config={}, seed=0, residual=None,
         residual_blind_base=False, contact_offsets=False, stack_vectors_only=False,
+        hide_joint_velocities=False,
     )  # fmt: skip
     stats = VecNormalize.load(
         str(tmp_path / "vecnormalize.pkl"), DummyVecEnv([lambda: train_ppo.env_from_args(args)])
@@ -498,7 +520,7 @@ def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not():
         "BookInsertionNoSlide-v0", list(range(6)), progress=False
     )
     n = len(touches.seeds)
-    assert 0 < n <= 6 and touches.features.shape == (n, 25)
+    assert 0 < n <= 6 and touches.features.shape == (n, 28)
     assert touches.gap_plus_y.shape == touches.contacts_plus_y.shape == (n,)
     assert np.abs(touches.features[:, 17:21]).max() <= 1.0  # an EE quaternion in the proprio
     with pytest.raises(SystemExit):

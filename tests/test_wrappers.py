@@ -18,6 +18,7 @@ from contact_gym.wrappers import (
     ContactOffsets,
     FrameStackKeys,
     Im2ContactObservation,
+    MaskProprio,
     crop_top_left,
 )
 from policies.exploration import OUExplorationPolicy
@@ -204,6 +205,34 @@ def test_frame_stack_keys_rejects_bad_arguments():
     with pytest.raises(TypeError, match="needs a Dict observation space"):
         FrameStackKeys(gym.make("CartPole-v1"), 2)
     env.close()
+
+
+def test_mask_proprio_zeroes_the_joint_velocities_and_keeps_the_rest():
+    """Step for step the masked env's proprio equals the plain env's but for the joint
+    velocities, which are zero though the arm moves."""
+    masked = MaskProprio(Im2ContactObservation(BookInsertionEnv(**SMALL)))
+    plain = Im2ContactObservation(BookInsertionEnv(**SMALL))
+    check_env(masked, skip_render_check=True)
+    qvel = PROPRIO_SLICES["qvel"]
+    obs, _ = masked.reset(seed=2)
+    ref, _ = plain.reset(seed=2)
+    moved = 0.0
+    for _ in range(5):
+        assert not obs["proprio"][qvel].any()
+        keep = np.ones(21, bool)
+        keep[qvel] = False
+        np.testing.assert_array_equal(obs["proprio"][keep], ref["proprio"][keep])
+        np.testing.assert_array_equal(obs["contact_points"], ref["contact_points"])
+        moved = max(moved, float(np.abs(ref["proprio"][qvel]).max()))
+        obs, *_ = masked.step(np.array([0.01, 0.0, -0.02], np.float32))
+        ref, *_ = plain.step(np.array([0.01, 0.0, -0.02], np.float32))
+    assert moved > 0.01, "the arm never moved: nothing was masked"
+    with pytest.raises(ValueError, match="parts must be some of"):
+        MaskProprio(plain, ("velocity",))
+    with pytest.raises(TypeError, match="needs a Dict observation with 'proprio'"):
+        MaskProprio(gym.make("CartPole-v1"))
+    masked.close()
+    plain.close()
 
 
 def test_contact_memory_rejects_bad_arguments():
