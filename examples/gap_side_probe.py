@@ -5,19 +5,20 @@ the side of the gap is what the scripted policy reads from where the book is sup
 (``BookInsertionPolicy.gap_from_touch``). An agent without contact observations sees only
 ``obs["proprio"]`` (joint angles, joint velocities, EE pose) and the noisy estimate
 ``obs["task"]`` (and, with ``--observe-target`` in ``train_ppo.py``, the impedance
-target's lead ``obs["target_offset"]``). This script runs the scripted policy (with the simulator's contacts) and,
-at the first touching frame of each episode that lands on an edge, records the true side of
-the gap (+y or -y of the book's bottom centre), the side the contacts show, and those
-observations; it then fits a logistic regression on each group of features (5-fold
-cross-validation, folds by episode) and prints how often each tells the side, next to the
-contacts and to always guessing the commoner side.
+target's lead ``obs["target_offset"]``). This script runs the scripted policy (with the
+simulator's contacts) and, at the first touching frame of each episode that lands on an
+edge, records the true side of the gap (+y or -y of the book's bottom centre), the side the
+contacts show, and those observations; it then fits a logistic regression on each group of
+features (5-fold cross-validation, folds by episode) and prints how often each tells the
+side, next to the contacts and to always guessing the commoner side.
 
     python examples/gap_side_probe.py --task BookInsertionNoSlide-v0 --episodes 300
 
-Measured there (300 episodes, 217 first touches on an edge): the contacts 98%, the joint
-velocities alone 97%, the joint angles and EE pose 67%, the estimate 63%: the arm's motion
-as the unsupported end of the book drops tells the side as well as the contacts do, so an
-agent without contact observations is not blind to it.
+Measured there (seeds 0-299, 217 first touches on an edge): the contacts 98.2%, the joint
+velocities alone 96.8%, the EE pose 66.8%, the joint angles 59.4%, the estimate 64.5%, the
+rest of the proprioception with the target's lead 75.6%: the arm's motion as the book tips
+on the edge tells the side nearly as well as the contacts do, so an agent without contact
+observations is not blind to it.
 """
 
 from __future__ import annotations
