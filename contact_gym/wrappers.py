@@ -25,6 +25,7 @@ heatmap). :class:`MaskProprio` zeroes parts of the proprioception (the joint vel
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import cv2
@@ -432,17 +433,20 @@ class FrameStackKeys(gym.Wrapper):
             high = np.broadcast_to(box.high, (self.stack_size, *box.shape))
             entries[key] = spaces.Box(low, high, dtype=box.dtype)
         self.observation_space = spaces.Dict(entries)
-        self._frames: dict[str, list[np.ndarray]] = {}
+        self._frames: dict[str, deque[np.ndarray]] = {}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._frames = {k: [np.array(obs[k])] * self.stack_size for k in self.keys}
+        self._frames = {
+            k: deque([np.array(obs[k])] * self.stack_size, maxlen=self.stack_size)
+            for k in self.keys
+        }
         return self._stacked(obs), info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         for key in self.keys:
-            self._frames[key] = [*self._frames[key][1:], np.array(obs[key])]
+            self._frames[key].append(np.array(obs[key]))  # the oldest frame drops out
         return self._stacked(obs), reward, terminated, truncated, info
 
     def _stacked(self, obs: dict) -> dict:
@@ -487,7 +491,5 @@ class MaskProprio(gym.ObservationWrapper):
 
     def observation(self, observation: dict) -> dict:
         out = dict(observation)
-        out["proprio"] = np.where(self._mask, observation["proprio"], 0).astype(
-            observation["proprio"].dtype
-        )
+        out["proprio"] = observation["proprio"] * self._mask  # same dtype: the mask is bool
         return out
