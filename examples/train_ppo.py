@@ -138,6 +138,23 @@ def parse_overrides(items: list[str] | None, flag: str = "--task-config") -> dic
     return out
 
 
+def override_values(overrides: dict[str, str] | None) -> dict[str, object]:
+    """``--task-config``/``--env-config`` overrides by the values they spell, to compare two
+    records: ``0`` and ``0.0``, ``[1, 2]`` and ``(1, 2)`` are one value; a bool stays apart
+    from the number it equals (``True`` is not ``1``); text that is not a literal stays text."""
+
+    def value(text: str) -> object:
+        try:
+            parsed = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            return text
+        if isinstance(parsed, list):
+            parsed = tuple(parsed)
+        return ("bool", parsed) if isinstance(parsed, bool) else parsed
+
+    return {key: value(text) for key, text in (overrides or {}).items()}
+
+
 def with_overrides(config, overrides: dict[str, str], flag: str = "--task-config"):
     """A copy of a config dataclass with fields set from strings (``--task-config``, or
     ``flag`` in the errors).
@@ -421,6 +438,13 @@ def _observation_source(
     return f"{name}_{Path(model_weights).stem}" if model_weights else name
 
 
+def changed_fields(trained: dict[str, str], typed: dict[str, str]) -> list[str]:
+    """The fields of ``typed`` overrides whose value differs from (or is absent in) the
+    ``trained`` record's, compared by value (:func:`override_values`)."""
+    old, new = override_values(trained), override_values(typed)
+    return [key for key in typed if key not in old or old[key] != new[key]]
+
+
 def fill_from_training(args, trained: dict, out: Path) -> None:
     """Complete ``--eval-only`` options from the training's record (its eval.json).
 
@@ -482,7 +506,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
         )
     args.residual = trained_residual
     trained_config = dict(trained.get("task_config") or {})
-    if args.task_config and args.task_config != trained_config:
+    if args.task_config and override_values(args.task_config) != override_values(trained_config):
         raise ValueError(
             f"--task-config {args.task_config}: the agent in {out} was trained on "
             f"{trained_config or 'the registered config'} (eval.json); evaluate it there"
@@ -490,9 +514,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
     args.task_config = trained_config
     trained_env = dict(trained.get("env_config") or {})
     typed = dict(args.env_config or {})
-    other = sorted(
-        k for k, v in typed.items() if trained_env.get(k) != v and k not in SENSOR_FIELDS
-    )
+    other = sorted(set(changed_fields(trained_env, typed)) - set(SENSOR_FIELDS))
     if other:
         raise ValueError(
             f"--env-config {typed}: the agent in {out} was trained on "
@@ -550,7 +572,7 @@ def evaluate_saved(args, out: Path) -> dict:
         trained_contact, trained.get("model_map"), trained.get("model_weights")
     )
     trained_env = dict(trained.get("env_config") or {})
-    sensors = {k: v for k, v in args.env_config.items() if trained_env.get(k) != v}
+    sensors = {k: args.env_config[k] for k in changed_fields(trained_env, args.env_config)}
     if source != trained_source or sensors:
         tags = [k + "-" + re.sub(r"[^\w.+-]", "", v) for k, v in sorted(sensors.items())]
         path = out / f"eval_{'_'.join([source, *tags])}.json"
@@ -722,6 +744,8 @@ def check_init_from(init: Path, args) -> None:
         elif key == "frame_stack":
             theirs = int(theirs or 1)
         elif key in ("task_config", "env_config"):
+            if override_values(mine) == override_values(theirs):
+                continue
             mine, theirs = dict(mine or {}), dict(theirs or {})
         elif isinstance(mine, tuple | list):
             mine, theirs = list(mine), None if theirs is None else list(theirs)

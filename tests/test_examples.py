@@ -348,6 +348,17 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
     assert (tmp_path / "eval.json").read_text() == record
     with pytest.raises(ValueError, match="only the sensors' .* not \\['episode_seconds'\\]"):
         train_ppo.main(["--eval-only", "--env-config", "episode_seconds=3", *out])
+    # Another spelling of the trained values is the same agent and sensors: eval.json is
+    # updated, nothing is stored apart and nothing refused.
+    respelt = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--task-config", "slide_weight=0.0"]
+        + ["--env-config", "joint_velocity_noise_std=5e-2", *out]
+    )
+    assert "trained_env_config" not in respelt
+    assert sorted(p.name for p in tmp_path.glob("eval*.json")) == [
+        "eval.json",
+        "eval_none_joint_velocity_noise_std-0.json",
+    ]
     with pytest.raises(SystemExit):
         train_ppo.main(
             ["--init-from", str(tmp_path), "--task", "BookInsertionNoSlide-v0"]
@@ -363,6 +374,17 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
         with pytest.raises(SystemExit):
             train_ppo.main(["--env-config", *bad, "--out", str(tmp_path / "bad")])
         assert message in capsys.readouterr().err
+
+
+def test_config_overrides_compare_by_the_values_they_spell():
+    assert train_ppo.changed_fields({"a": "0", "b": "[1, 2]"}, {"a": "0.0", "b": "(1, 2.0)"}) == []
+    assert train_ppo.changed_fields({"a": "'tof'"}, {"a": '"tof"'}) == []
+    assert train_ppo.changed_fields({"a": "1", "b": "0.02"}, {"a": "True", "b": "0.2"}) == [
+        "a",
+        "b",
+    ]
+    assert train_ppo.changed_fields({}, {"c": "None"}) == ["c"]
+    assert train_ppo.override_values({"d": "tof"}) == {"d": "tof"}  # not a literal: its text
 
 
 def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
