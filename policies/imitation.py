@@ -243,13 +243,29 @@ def normalize_vectors(venv: VecNormalize, obs: dict[str, np.ndarray]) -> dict[st
     return out
 
 
-def merge(parts: Sequence[Demonstrations]) -> Demonstrations:
-    """One set of demonstrations holding all frames of ``parts``, in order."""
+def merge(parts: Sequence[Demonstrations], memory_budget: int | None = None) -> Demonstrations:
+    """One set of demonstrations holding all frames of ``parts``, in order.
+
+    The result is a new copy beside ``parts`` (DAgger merges its rounds into demonstrations
+    of gigabytes under a frame stack), so a ``MemoryError`` naming the size is raised when
+    it would not fit in ``memory_budget`` bytes (None: the memory available now; Linux,
+    elsewhere unchecked), instead of the process being killed.
+    """
     if not parts:
         raise ValueError("merge needs at least one set of demonstrations")
     keys = set(parts[0].obs)
     if any(set(p.obs) != keys for p in parts):
         raise ValueError("merge: the demonstrations have different observation keys")
+    budget = available_memory() if memory_budget is None else memory_budget
+    needed = sum(a.nbytes for p in parts for a in (*p.obs.values(), p.actions, p.rewards))
+    if budget is not None and needed > budget:
+        gib = 2.0**30
+        raise MemoryError(
+            f"merge: {sum(len(p) for p in parts)} frames of demonstrations would take "
+            f"{needed / gib:.1f} GiB beside the {len(parts)} sets merged, more than the "
+            f"{budget / gib:.1f} GiB available; use fewer episodes or a smaller observation "
+            "(a shorter frame stack)"
+        )
     return Demonstrations(
         obs={k: np.concatenate([p.obs[k] for p in parts]) for k in parts[0].obs},
         actions=np.concatenate([p.actions for p in parts]),

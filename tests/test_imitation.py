@@ -192,6 +192,10 @@ def test_merge_keeps_every_frame_in_order():
     assert both.episode_ends.tolist() == [False, False, True, False, True]
     with pytest.raises(ValueError, match="at least one"):
         merge([])
+    size = sum(x.nbytes for d in (a, b) for x in (*d.obs.values(), d.actions, d.rewards))
+    assert len(merge([a, b], memory_budget=size)) == 5
+    with pytest.raises(MemoryError, match="5 frames of demonstrations would take"):
+        merge([a, b], memory_budget=size - 1)
 
 
 def test_dagger_adds_the_policy_driven_episodes_and_fits_again():
