@@ -209,13 +209,23 @@ def _check_memory(stored: int, done: int, total: int, budget: int | None) -> Non
         return
     projected = stored / done * total
     if projected > budget:
-        gib = 2.0**30
-        raise MemoryError(
-            f"demonstrations: {total} episodes would hold about {projected / gib:.1f} GiB of "
-            f"observations ({stored / done / 2**20:.0f} MiB an episode so far), more "
-            f"than the {budget / gib:.1f} GiB available; collect fewer episodes or a smaller "
-            f"observation (a shorter frame stack)"
+        raise _too_large(
+            f"demonstrations: {total} episodes would hold about {projected / _GIB:.1f} GiB of "
+            f"observations ({stored / done / 2**20:.0f} MiB an episode so far)",
+            budget,
         )
+
+
+_GIB = 2.0**30
+
+
+def _too_large(what: str, budget: int) -> MemoryError:
+    """The ``MemoryError`` of demonstrations that would not fit: ``what`` they would take,
+    against the ``budget`` bytes available, and what to do about it."""
+    return MemoryError(
+        f"{what}, more than the {budget / _GIB:.1f} GiB available; collect fewer episodes "
+        "or a smaller observation (a shorter frame stack)"
+    )
 
 
 def _concatenate_consuming(parts: list[np.ndarray]) -> np.ndarray:
@@ -259,12 +269,10 @@ def merge(parts: Sequence[Demonstrations], memory_budget: int | None = None) -> 
     budget = available_memory() if memory_budget is None else memory_budget
     needed = sum(a.nbytes for p in parts for a in (*p.obs.values(), p.actions, p.rewards))
     if budget is not None and needed > budget:
-        gib = 2.0**30
-        raise MemoryError(
+        raise _too_large(
             f"merge: {sum(len(p) for p in parts)} frames of demonstrations would take "
-            f"{needed / gib:.1f} GiB beside the {len(parts)} sets merged, more than the "
-            f"{budget / gib:.1f} GiB available; use fewer episodes or a smaller observation "
-            "(a shorter frame stack)"
+            f"{needed / _GIB:.1f} GiB beside the {len(parts)} sets merged",
+            budget,
         )
     return Demonstrations(
         obs={k: np.concatenate([p.obs[k] for p in parts]) for k in parts[0].obs},
