@@ -10,7 +10,8 @@ frame. Where the contact points come from is a plug-in (a callable ``contact_fn(
   back-projected with the depth image (:func:`contacts_from_heatmap`).
 
 Run ``python -m policies.scripted --task book --seeds 20`` (``book-gentle``,
-``book-no-slide``, ``push``, ``poke``) to measure success rates; ``--contact none`` runs a policy blind.
+``book-no-slide``, ``push``, ``poke``) to measure success rates; ``--contact none`` runs a policy
+blind, ``--task-config max_slide=0.04`` changes fields of the task's config.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import mujoco
 import numpy as np
 
 from contact_gym.camera import backproject
+from contact_gym.config_overrides import parse_overrides, with_overrides
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
 
 ContactFn = Callable[[dict, dict], np.ndarray]
@@ -794,7 +796,42 @@ TASK_MODULES = {
 }
 
 
-def _main() -> None:
+#: ``--task`` of the command line -> the name of its registered task config in the module
+#: (called for a fresh one) and of the function that makes the env.
+TASK_MAKERS = {
+    "book": ("BookInsertionConfig", "BookInsertionEnv"),
+    "book-gentle": ("gentle_task_config", "make_gentle"),
+    "book-no-slide": ("no_slide_task_config", "make_no_slide"),
+    "push": ("ToolPushConfig", "ToolPushEnv"),
+    "poke": ("ToolPokeConfig", "ToolPokeEnv"),
+}
+
+
+def scripted_env(
+    task: str,
+    task_overrides: dict[str, str] | None = None,
+    episode_seconds: float | None = None,
+):
+    """The env of ``--task`` (a key of :data:`TASK_MODULES`) at 160x120, its registered task
+    config with ``task_overrides`` (``FIELD=VALUE`` text, :mod:`contact_gym.config_overrides`;
+    ``ValueError`` naming a bad field) and its timing, ``episode_seconds`` long if given."""
+    import importlib
+
+    if task not in TASK_MODULES:
+        raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASK_MODULES)}")
+    module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[task]}")
+    gentle = task in ("book-gentle", "book-no-slide")
+    timing = module.gentle_env_config() if gentle else module.default_env_config()
+    if episode_seconds is not None:
+        timing = dataclasses.replace(timing, episode_seconds=episode_seconds)
+    config_name, maker_name = TASK_MAKERS[task]
+    task_config = with_overrides(getattr(module, config_name)(), task_overrides or {})
+    return getattr(module, maker_name)(
+        task_config=task_config, env_config=timing, width=160, height=120
+    )
+
+
+def _main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Success rates of the scripted baselines.")
     parser.add_argument("--task", choices=tuple(TASK_MODULES), default="book")
     parser.add_argument("--seeds", type=int, default=20)
@@ -821,26 +858,27 @@ def _main() -> None:
     parser.add_argument(
         "--episode-seconds", type=float, default=None, help="episode length (default: the task's)"
     )
-    args = parser.parse_args()
+    parser.add_argument(
+        "--task-config",
+        nargs="+",
+        default=None,
+        metavar="FIELD=VALUE",
+        help="change fields of the task's config dataclass from the registered one's, e.g. "
+        "--task-config max_slide=0.04 (values are Python literals)",
+    )
+    args = parser.parse_args(argv)
     contact_fn = ground_truth_contacts if args.contact == "ground_truth" else no_contacts
-    import importlib
-
-    module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[args.task]}")
-    gentle = args.task in ("book-gentle", "book-no-slide")
-    timing = module.gentle_env_config() if gentle else module.default_env_config()
-    if args.episode_seconds is not None:
-        timing = dataclasses.replace(timing, episode_seconds=args.episode_seconds)
+    try:
+        overrides = parse_overrides(args.task_config)
+        env = scripted_env(args.task, overrides, args.episode_seconds)
+    except ValueError as err:
+        parser.error(str(err))
     if args.task.startswith("book"):
-        makers = {"book-gentle": "make_gentle", "book-no-slide": "make_no_slide"}
-        make = getattr(module, makers.get(args.task, "BookInsertionEnv"))
-        env = make(width=160, height=120, env_config=timing)
         config = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
         policy = BookInsertionPolicy.for_env(env, contact_fn=contact_fn, config=config)
     elif args.task == "push":
-        env = module.ToolPushEnv(width=160, height=120, env_config=timing)
         policy = ToolPushPolicy.for_env(env, contact_fn=contact_fn)
     else:
-        env = module.ToolPokeEnv(width=160, height=120, env_config=timing)
         policy = ToolPokePolicy.for_env(env, contact_fn=contact_fn)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     t0 = time.time()

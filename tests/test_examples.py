@@ -484,26 +484,6 @@ def _book_env():
     return train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160))
 
 
-def test_task_config_overrides_are_typed_and_checked():
-    from contact_gym.envs.book_insertion import BookInsertionConfig
-
-    cfg = train_ppo.with_overrides(
-        BookInsertionConfig(),
-        {"slide_weight": "2", "max_slide": "0.03", "gap_y_range": "[-0.05, 0.05]"},
-    )
-    assert cfg.slide_weight == 2.0 and isinstance(cfg.slide_weight, float)
-    assert cfg.max_slide == 0.03 and cfg.gap_y_range == (-0.05, 0.05)
-    with pytest.raises(ValueError, match="no such field; fields: .*slide_weight"):
-        train_ppo.with_overrides(BookInsertionConfig(), {"slide_wieght": "0"})
-    with pytest.raises(ValueError, match="is a float"):
-        train_ppo.with_overrides(BookInsertionConfig(), {"slide_weight": "'heavy'"})
-    with pytest.raises(ValueError, match="not a Python literal"):
-        train_ppo.with_overrides(BookInsertionConfig(), {"slide_weight": "heavy"})
-    with pytest.raises(ValueError, match="expected FIELD=VALUE"):
-        train_ppo.parse_overrides(["slide_weight"])
-    assert train_ppo.parse_overrides(["a=1", " b = None "]) == {"a": "1", "b": "None"}
-
-
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
     out = ["--out", str(tmp_path)]
     train_ppo.main(
