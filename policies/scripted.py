@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -786,24 +787,14 @@ def evaluate(env, policy, seeds) -> list[dict]:
     return [run_episode(env, policy, int(s)) for s in seeds]
 
 
-#: ``--task`` of the command line -> module of contact_gym.envs.
-TASK_MODULES = {
-    "book": "book_insertion",
-    "book-gentle": "book_insertion",
-    "book-no-slide": "book_insertion",
-    "push": "tool_push",
-    "poke": "tool_poke",
-}
-
-
-#: ``--task`` of the command line -> the name of its registered task config in the module
-#: (called for a fresh one) and of the function that makes the env.
-TASK_MAKERS = {
-    "book": ("BookInsertionConfig", "BookInsertionEnv"),
-    "book-gentle": ("gentle_task_config", "make_gentle"),
-    "book-no-slide": ("no_slide_task_config", "make_no_slide"),
-    "push": ("ToolPushConfig", "ToolPushEnv"),
-    "poke": ("ToolPokeConfig", "ToolPokeEnv"),
+#: ``--task`` of the command line -> its module of contact_gym.envs, the name there of its
+#: registered task config (called for a fresh one) and of the function that makes the env.
+TASKS = {
+    "book": ("book_insertion", "BookInsertionConfig", "BookInsertionEnv"),
+    "book-gentle": ("book_insertion", "gentle_task_config", "make_gentle"),
+    "book-no-slide": ("book_insertion", "no_slide_task_config", "make_no_slide"),
+    "push": ("tool_push", "ToolPushConfig", "ToolPushEnv"),
+    "poke": ("tool_poke", "ToolPokeConfig", "ToolPokeEnv"),
 }
 
 
@@ -812,19 +803,17 @@ def scripted_env(
     task_overrides: dict[str, str] | None = None,
     episode_seconds: float | None = None,
 ):
-    """The env of ``--task`` (a key of :data:`TASK_MODULES`) at 160x120, its registered task
+    """The env of ``--task`` (a key of :data:`TASKS`) at 160x120, its registered task
     config with ``task_overrides`` (``FIELD=VALUE`` text, :mod:`contact_gym.config_overrides`;
     ``ValueError`` naming a bad field) and its timing, ``episode_seconds`` long if given."""
-    import importlib
-
-    if task not in TASK_MODULES:
-        raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASK_MODULES)}")
-    module = importlib.import_module(f"contact_gym.envs.{TASK_MODULES[task]}")
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
+    module_name, config_name, maker_name = TASKS[task]
+    module = importlib.import_module(f"contact_gym.envs.{module_name}")
     gentle = task in ("book-gentle", "book-no-slide")
     timing = module.gentle_env_config() if gentle else module.default_env_config()
     if episode_seconds is not None:
         timing = dataclasses.replace(timing, episode_seconds=episode_seconds)
-    config_name, maker_name = TASK_MAKERS[task]
     task_config = with_overrides(getattr(module, config_name)(), task_overrides or {})
     return getattr(module, maker_name)(
         task_config=task_config, env_config=timing, width=160, height=120
@@ -833,7 +822,7 @@ def scripted_env(
 
 def _main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Success rates of the scripted baselines.")
-    parser.add_argument("--task", choices=tuple(TASK_MODULES), default="book")
+    parser.add_argument("--task", choices=tuple(TASKS), default="book")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument(
