@@ -39,6 +39,7 @@ from gymnasium.wrappers import FrameStackObservation, RescaleAction
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import contact_gym  # noqa: F401  (registers the envs)
@@ -531,6 +532,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "bc",
         "bc_regularizer",
         "learning_rate",
+        "lr_schedule",
         "target_kl",
         "init_from",
     )
@@ -626,6 +628,14 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
     return record, demos
 
 
+def step_size(args) -> float | LinearSchedule:
+    """PPO's learning rate for ``--learning-rate`` and ``--lr-schedule``: the constant, or
+    SB3's schedule of the progress remaining (1 at the run's first step, 0 at its last)."""
+    if args.lr_schedule == "linear":
+        return LinearSchedule(args.learning_rate, 0.0, 1.0)
+    return args.learning_rate
+
+
 def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
     """A fresh PPO (or RecurrentPPO) agent on ``venv``, wrapped in a new VecNormalize."""
     venv = VecNormalize(venv, norm_obs_keys=vector_keys(venv.observation_space), gamma=0.98)
@@ -649,7 +659,7 @@ def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
         n_steps=512,
         batch_size=256,
         n_epochs=10,
-        learning_rate=args.learning_rate,
+        learning_rate=step_size(args),
         target_kl=args.target_kl,
         gamma=0.98,
         ent_coef=0.0,
@@ -701,7 +711,7 @@ def continue_from(init: Path, venv, args, out: Path) -> tuple[PPO | RecurrentPPO
     model = algorithm.load(
         init / "model.zip", env=stats, device="cpu", tensorboard_log=str(out / "tb")
     )
-    model.learning_rate, model.target_kl = args.learning_rate, args.target_kl
+    model.learning_rate, model.target_kl = step_size(args), args.target_kl
     model._setup_lr_schedule()  # the optimizer's rate is read from this schedule
     model.set_random_seed(args.seed)
     return model, stats
@@ -912,6 +922,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--learning-rate", type=float, default=3e-4, help="PPO's Adam step size (default 3e-4)"
     )
     parser.add_argument(
+        "--lr-schedule",
+        choices=("constant", "linear"),
+        default="constant",
+        help="PPO's step size over the run: constant at --learning-rate, or linear from it "
+        "to 0 at --timesteps (the PPO paper's annealing; with --init-from, over this run's "
+        "steps) (default %(default)s)",
+    )
+    parser.add_argument(
         "--target-kl",
         type=float,
         default=None,
@@ -1112,6 +1130,7 @@ def main(argv: list[str] | None = None) -> dict:
         bc_episodes=args.bc_episodes,
         dagger_rounds=args.dagger_rounds,
         learning_rate=args.learning_rate,
+        lr_schedule=args.lr_schedule,
         target_kl=args.target_kl,
         init_from=None if args.init_from is None else str(args.init_from),
         train_seconds=round(train_s, 1),

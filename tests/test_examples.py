@@ -463,12 +463,16 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
     assert "--init-from needs" in capsys.readouterr().err
     result = train_ppo.main(
         [*base, "--init-from", str(first), "--learning-rate", "1e-5", "--target-kl", "0.01"]
-        + ["--out", str(second)]
+        + ["--lr-schedule", "linear", "--out", str(second)]
     )
     assert result["init_from"] == str(first) and result["learning_rate"] == 1e-5
-    assert result["target_kl"] == 0.01
+    assert result["target_kl"] == 0.01 and result["lr_schedule"] == "linear"
     loaded = PPO.load(second / "model.zip", device="cpu")
     assert loaded.target_kl == 0.01 and loaded.lr_schedule(1.0) == pytest.approx(1e-5)
+    # Annealed over this run's steps, not the first run's.
+    assert loaded.lr_schedule(0.25) == pytest.approx(2.5e-6)
+    assert loaded.lr_schedule(0.0) == 0.0
+    assert train_ppo.step_size(train_ppo.build_parser().parse_args([])) == 3e-4
     # The normalization went on from the first run's (one more rollout of n_steps=512
     # frames), not from scratch.
     counts = [
