@@ -22,6 +22,7 @@ import importlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -787,14 +788,29 @@ def evaluate(env, policy, seeds) -> list[dict]:
     return [run_episode(env, policy, int(s)) for s in seeds]
 
 
-#: ``--task`` of the command line -> its module of contact_gym.envs, the name there of its
-#: registered task config (called for a fresh one) and of the function that makes the env.
+class ScriptedTask(NamedTuple):
+    """A ``--task`` of the command line: where its env and registered config live, and
+    which scripted policy runs it."""
+
+    module: str  #: its module of contact_gym.envs
+    config: str  #: the name there of its registered task config (called for a fresh one)
+    maker: str  #: the name there of the function that makes the env
+    gentle_timing: bool  #: the module's ``gentle_env_config()`` timing, not the default
+    policy: type  #: the scripted policy (its ``for_env``)
+
+
 TASKS = {
-    "book": ("book_insertion", "BookInsertionConfig", "BookInsertionEnv"),
-    "book-gentle": ("book_insertion", "gentle_task_config", "make_gentle"),
-    "book-no-slide": ("book_insertion", "no_slide_task_config", "make_no_slide"),
-    "push": ("tool_push", "ToolPushConfig", "ToolPushEnv"),
-    "poke": ("tool_poke", "ToolPokeConfig", "ToolPokeEnv"),
+    "book": ScriptedTask(
+        "book_insertion", "BookInsertionConfig", "BookInsertionEnv", False, BookInsertionPolicy
+    ),
+    "book-gentle": ScriptedTask(
+        "book_insertion", "gentle_task_config", "make_gentle", True, BookInsertionPolicy
+    ),
+    "book-no-slide": ScriptedTask(
+        "book_insertion", "no_slide_task_config", "make_no_slide", True, BookInsertionPolicy
+    ),
+    "push": ScriptedTask("tool_push", "ToolPushConfig", "ToolPushEnv", False, ToolPushPolicy),
+    "poke": ScriptedTask("tool_poke", "ToolPokeConfig", "ToolPokeEnv", False, ToolPokePolicy),
 }
 
 
@@ -808,14 +824,13 @@ def scripted_env(
     ``ValueError`` naming a bad field) and its timing, ``episode_seconds`` long if given."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
-    module_name, config_name, maker_name = TASKS[task]
-    module = importlib.import_module(f"contact_gym.envs.{module_name}")
-    gentle = task in ("book-gentle", "book-no-slide")
-    timing = module.gentle_env_config() if gentle else module.default_env_config()
+    spec = TASKS[task]
+    module = importlib.import_module(f"contact_gym.envs.{spec.module}")
+    timing = module.gentle_env_config() if spec.gentle_timing else module.default_env_config()
     if episode_seconds is not None:
         timing = dataclasses.replace(timing, episode_seconds=episode_seconds)
-    task_config = with_overrides(getattr(module, config_name)(), task_overrides or {})
-    return getattr(module, maker_name)(
+    task_config = with_overrides(getattr(module, spec.config)(), task_overrides or {})
+    return getattr(module, spec.maker)(
         task_config=task_config, env_config=timing, width=160, height=120
     )
 
@@ -862,19 +877,18 @@ def _main(argv: Sequence[str] | None = None) -> None:
         env = scripted_env(args.task, overrides, args.episode_seconds)
     except ValueError as err:
         parser.error(str(err))
-    if args.task.startswith("book"):
-        config = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
-        policy = BookInsertionPolicy.for_env(env, contact_fn=contact_fn, config=config)
-    elif args.task == "push":
-        policy = ToolPushPolicy.for_env(env, contact_fn=contact_fn)
-    else:
-        policy = ToolPokePolicy.for_env(env, contact_fn=contact_fn)
+    policy_class = TASKS[args.task].policy
+    book = policy_class is BookInsertionPolicy
+    kwargs = {"contact_fn": contact_fn}
+    if book:
+        kwargs["config"] = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
+    policy = policy_class.for_env(env, **kwargs)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     t0 = time.time()
     results = evaluate(env, policy, seeds)
     for seed, r in zip(seeds, results, strict=True):
         extra = ""
-        if args.task.startswith("book"):
+        if book:
             info = r["info"]
             extra = (
                 f"clearance {info['clearance'] * 1000:.1f} mm, "

@@ -46,6 +46,27 @@ def test_scripted_env_changes_the_registered_task_config():
         scripted.scripted_env("shelf")
 
 
+def test_scripted_tasks_take_their_timing_and_policy_from_the_table(capsys):
+    from contact_gym.envs.book_insertion import default_env_config, gentle_env_config
+
+    env = scripted.scripted_env("book-no-slide")
+    try:
+        assert env.cfg == gentle_env_config() != default_env_config()
+    finally:
+        env.close()
+    env = scripted.scripted_env("book")
+    try:
+        assert env.cfg == default_env_config()
+    finally:
+        env.close()
+    scripted._main(["--task", "book", "--seeds", "1", "--episode-seconds", "0.5"])
+    out = capsys.readouterr().out
+    assert "slid" in out and "book: " in out and "/1 successes" in out
+    scripted._main(["--task", "poke", "--seeds", "1", "--episode-seconds", "0.5"])
+    out = capsys.readouterr().out
+    assert "slid" not in out and "poke: " in out and "/1 successes" in out
+
+
 def test_scripted_cli_names_a_bad_task_config_field(capsys):
     with pytest.raises(SystemExit) as stop:
         scripted._main(["--task", "poke", "--seeds", "1", "--task-config", "max_slid=0.04"])
