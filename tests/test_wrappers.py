@@ -31,20 +31,24 @@ def _wrapped(**kw):
     return Im2ContactObservation(env, **kw)
 
 
-def _explore(env, frames: int = 80, episodes: int = 4):
-    """``(seed, obs, info)`` of OU-exploration frames, episode after episode (seeds 0, 1,
-    ...), until the caller stops: which seed touches early depends on the simulator's numerics
-    (seed 0 first touched at frame 100 with the packages of 2026-12-19, within 80 frames
-    before), so no test pins one."""
+def _explore_until_touch(env, touched, frames: int = 80, episodes: int = 4):
+    """``(obs, info)`` of OU-exploration frames, episodes of seeds 0, 1, ... in turn, ending
+    with the last frame of the first episode in which ``touched(info)`` held. Which seed
+    touches early depends on the simulator's numerics (seed 0 first touched at frame 100
+    with the packages of 2026-12-19, within 80 frames before), so no test pins one."""
     for seed in range(episodes):
         obs, info = env.reset(seed=seed)
         policy = OUExplorationPolicy(seed=seed)
         policy.reset(env.unwrapped.ee_pose()[0])
+        seen = False
         for _ in range(frames):
             obs, _, terminated, truncated, info = env.step(policy.act(env))
-            yield seed, obs, info
+            seen |= bool(touched(info))
+            yield obs, info
             if terminated or truncated:
                 break
+        if seen:
+            return
 
 
 def test_ground_truth_wrapper_observation_and_metrics():
@@ -53,15 +57,12 @@ def test_ground_truth_wrapper_observation_and_metrics():
     assert "depth" not in obs and env.observation_space.contains(obs)
     assert obs["contact_heatmap"].shape == (45, 55)
     assert obs["contact_points"].shape == (4, 6)
-    seen = None  # the seed of the episode that touched: every frame of it is checked
-    for seed, obs, info in _explore(env):
-        if seen is not None and seed != seen:
-            break
-        metrics = info["contact_metrics"]
+    seen = False
+    for obs, info in _explore_until_touch(env, lambda i: i["contacts"].in_image.any()):
         assert env.observation_space.contains(obs)
         contacts = info["contacts"]
         if contacts.in_image.any():
-            seen = seed
+            seen = True
             # Ground-truth points are the env's own contacts: perfect online metrics.
             row = obs["contact_points"][0]
             assert row[2] == 1.0
@@ -73,7 +74,8 @@ def test_ground_truth_wrapper_observation_and_metrics():
             in_crop &= (uv[:, 0] >= left) & (uv[:, 0] < left + 110)
             if in_crop.any():
                 assert obs["contact_heatmap"].max() > 0.1
-    assert seen is not None, "no contact in four episodes of 80 exploration frames"
+    assert seen, "no contact in four episodes of 80 exploration frames"
+    metrics = info["contact_metrics"]
     assert metrics["fn"] == 0 and metrics["fp"] == 0 and metrics["recall"] == 1.0
     env.close()
 
@@ -264,14 +266,16 @@ def test_contact_memory_rejects_bad_arguments():
 def test_heatmap_is_the_crop_size_window_around_the_ee_resized():
     env = _wrapped(source="ground_truth", crop_size=(60, 80), heatmap_size=(30, 40))
     compared_with_contact = 0
-    for _, obs, info in _explore(env):
+
+    def window_of(info):
         top, left = crop_top_left(info["ee_pixel"], (120, 160), (60, 80))
-        window = info["contact_heatmap"][top : top + 60, left : left + 80]
+        return info["contact_heatmap"][top : top + 60, left : left + 80]
+
+    for obs, info in _explore_until_touch(env, lambda i: window_of(i).max() > 0.1):
+        window = window_of(info)
         expected = cv2.resize(window, (40, 30), interpolation=cv2.INTER_AREA)
         np.testing.assert_allclose(obs["contact_heatmap"], np.clip(expected, 0, 1), atol=1e-6)
         compared_with_contact += bool(window.max() > 0.1)
-        if compared_with_contact >= 5:
-            break
     assert compared_with_contact, "no contact inside the window in four exploration episodes"
     env.close()
 
