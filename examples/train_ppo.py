@@ -39,6 +39,7 @@ from gymnasium.wrappers import FrameStackObservation, RescaleAction
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
@@ -87,7 +88,8 @@ TRAINING_DEFAULTS = {
 }
 
 
-#: Settings an agent's observations or network depend on: ``--init-from`` needs the same.
+#: Settings an agent's observations or network depend on: ``--init-from`` needs the same
+#: (but for ``CURRICULUM_SETTINGS``, checked by the observation space they give).
 AGENT_SETTINGS = (
     "task",
     "contact",
@@ -109,6 +111,9 @@ AGENT_SETTINGS = (
 )
 #: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
 SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
+#: The part of ``AGENT_SETTINGS`` that ``--init-from`` may change (a curriculum) while the
+#: observation space they give stays the saved agent's.
+CURRICULUM_SETTINGS = ("task_config", "env_config")
 #: The fields of ``EnvConfig`` (``--env-config``) that ``--eval-only`` may change from the
 #: training's: the sensors' noise, not the task or its timing. Such an evaluation is stored
 #: apart (``eval_<source>_<field>-<value>.json``).
@@ -535,6 +540,8 @@ def evaluate_saved(args, out: Path) -> dict:
         "lr_schedule",
         "target_kl",
         "init_from",
+        "init_task_config",
+        "init_env_config",
     )
     result.update({k: trained[k] for k in keep if k in trained})
     result.update(
@@ -672,26 +679,32 @@ def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
     return model, venv
 
 
-def check_init_from(init: Path, args) -> None:
+def check_init_from(init: Path, args) -> dict[str, dict]:
     """``--init-from``: that the agent saved in ``init`` was trained with the observations
     and network of this run (``AGENT_SETTINGS``); ``ValueError`` naming the one that
-    differs, ``FileNotFoundError`` without a saved agent there."""
+    differs, ``FileNotFoundError`` without a saved agent there.
+
+    The task's and env's configs (``--task-config``, ``--env-config``) may differ, a
+    curriculum (e.g. a slide allowance imposed on an agent trained without one), as long as
+    the observation space they give is the saved agent's. Returns those of the two that
+    differ, as the saved agent was trained with them (empty when none does)."""
     for name in ("model.zip", "vecnormalize.pkl", "eval.json"):
         if not (init / name).is_file():
             raise FileNotFoundError(f"--init-from needs {init / name} from a training run")
     record = json.loads((init / "eval.json").read_text())
+    changed: dict[str, dict] = {}
     for key in AGENT_SETTINGS:
         if key in ("model_map", "model_weights") and args.contact != "model":
             continue
         mine, theirs = getattr(args, key), record.get(key, TRAINING_DEFAULTS.get(key))
+        if key in CURRICULUM_SETTINGS:
+            if override_values(mine) != override_values(theirs):
+                changed[key] = dict(theirs or {})
+            continue
         if key in SWITCH_SETTINGS:
             theirs = bool(theirs)
         elif key == "frame_stack":
             theirs = int(theirs or 1)
-        elif key in ("task_config", "env_config"):
-            if override_values(mine) == override_values(theirs):
-                continue
-            mine, theirs = dict(mine or {}), dict(theirs or {})
         elif isinstance(mine, tuple | list):
             mine, theirs = list(mine), None if theirs is None else list(theirs)
         if mine != theirs:
@@ -699,6 +712,19 @@ def check_init_from(init: Path, args) -> None:
                 f"--init-from {init}: that agent was trained with {key}={theirs!r}, this run "
                 f"has {key}={mine!r}; its observations or network would not match"
             )
+    if changed:
+        saved = load_from_zip_file(init / "model.zip", device="cpu")[0]
+        env = env_from_args(args)
+        spaces = {"observation": env.observation_space, "action": env.action_space}
+        env.close()
+        for kind, space in spaces.items():
+            if space != saved[kind + "_space"]:
+                flags = " and ".join("--" + k.replace("_", "-") for k in changed)
+                raise ValueError(
+                    f"--init-from {init}: this run's {flags} give another {kind} space than "
+                    f"that agent was trained with ({changed}); its network would not match"
+                )
+    return changed
 
 
 def continue_from(init: Path, venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
@@ -944,7 +970,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="train on from the agent saved in DIR (model.zip, vecnormalize.pkl, eval.json; "
         "e.g. a --bc-episodes --timesteps 0 run) instead of a fresh one; it must have been "
-        "trained with the same task, contact source and observation options",
+        "trained with the same task, contact source and observation options, and may have "
+        "been trained with another --task-config or --env-config (a curriculum) that gives "
+        "the same observation space; the saved agent's are recorded as init_task_config, "
+        "init_env_config",
     )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
@@ -1067,9 +1096,10 @@ def main(argv: list[str] | None = None) -> dict:
             env_from_args(args).close()
         except ValueError as err:
             parser.error(str(err))
+    init_configs: dict[str, dict] = {}
     if args.init_from is not None:
         try:
-            check_init_from(args.init_from, args)
+            init_configs = check_init_from(args.init_from, args)
         except (ValueError, FileNotFoundError) as err:
             parser.error(str(err))
     vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
@@ -1133,6 +1163,7 @@ def main(argv: list[str] | None = None) -> dict:
         lr_schedule=args.lr_schedule,
         target_kl=args.target_kl,
         init_from=None if args.init_from is None else str(args.init_from),
+        **{"init_" + k: v for k, v in init_configs.items()},
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

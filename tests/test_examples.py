@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
@@ -359,13 +360,16 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
         "eval.json",
         "eval_none_joint_velocity_noise_std-0.json",
     ]
-    with pytest.raises(SystemExit):
-        train_ppo.main(
-            ["--init-from", str(tmp_path), "--task", "BookInsertionNoSlide-v0"]
-            + ["--contact", "none", "--task-config", "slide_weight=0", "--timesteps", "64"]
-            + ["--out", str(tmp_path / "y")]
-        )
-    assert "trained with env_config={'joint_velocity_noise_std': '0.05'}" in capsys.readouterr().err
+    # Trained on with other sensors (a curriculum: noisy joint velocities, then exact ones),
+    # recording what the saved agent was trained with.
+    exact_on = train_ppo.main(
+        ["--init-from", str(tmp_path), "--task", "BookInsertionNoSlide-v0"]
+        + ["--contact", "none", "--task-config", "slide_weight=0", "--timesteps", "64"]
+        + ["--n-envs", "1", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path / "y")]
+    )
+    assert not exact_on["env_config"] and exact_on["task_config"] == {"slide_weight": "0"}
+    assert exact_on["init_env_config"] == {"joint_velocity_noise_std": "0.05"}
+    assert "init_task_config" not in exact_on
     for bad, message in (
         (["joint_velocity_noise=0.05"], "--env-config joint_velocity_noise: EnvConfig has no"),
         (["joint_velocity_noise_std=-1"], "joint_velocity_noise_std must be a finite std"),
@@ -467,6 +471,7 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
     )
     assert result["init_from"] == str(first) and result["learning_rate"] == 1e-5
     assert result["target_kl"] == 0.01 and result["lr_schedule"] == "linear"
+    assert "init_task_config" not in result and "init_env_config" not in result
     loaded = PPO.load(second / "model.zip", device="cpu")
     assert loaded.target_kl == 0.01 and loaded.lr_schedule(1.0) == pytest.approx(1e-5)
     # Annealed over this run's steps, not the first run's.
@@ -486,6 +491,36 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
 
 def _book_env():
     return train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160))
+
+
+def test_init_from_may_change_the_task_config_while_the_spaces_stay(tmp_path, capsys, monkeypatch):
+    """A curriculum: the agent trained on the book task goes on under a slide allowance;
+    a config that gave another observation space would be refused, naming the flag."""
+    first, slide = tmp_path / "first", ["--task-config", "max_slide=0.04"]
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    train_ppo.main([*base, "--out", str(first)])
+    result = train_ppo.main(
+        [*base, *slide, "--init-from", str(first), "--out", str(tmp_path / "s")]
+    )
+    assert result["task_config"] == {"max_slide": "0.04"} and result["init_task_config"] == {}
+    assert "init_env_config" not in result
+    again = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--no-video"] + ["--out", str(tmp_path / "s")]
+    )
+    assert again["task_config"] == {"max_slide": "0.04"} and again["init_task_config"] == {}
+
+    saved_load = train_ppo.load_from_zip_file
+
+    def saved_with_another_space(path, **kwargs):
+        data, params, variables = saved_load(path, **kwargs)
+        data["observation_space"] = gym.spaces.Dict({"proprio": gym.spaces.Box(-1, 1, (3,))})
+        return data, params, variables
+
+    monkeypatch.setattr(train_ppo, "load_from_zip_file", saved_with_another_space)
+    with pytest.raises(SystemExit):
+        train_ppo.main([*base, *slide, "--init-from", str(first), "--out", str(tmp_path / "x")])
+    assert "--task-config give another observation space" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "model.zip").exists()
 
 
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
