@@ -539,6 +539,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "learning_rate",
         "lr_schedule",
         "target_kl",
+        "freeze_normalization",
         "init_from",
         "init_task_config",
         "init_env_config",
@@ -964,6 +965,14 @@ def build_parser() -> argparse.ArgumentParser:
         "warm-started policy from being torn from what it was fitted to",
     )
     parser.add_argument(
+        "--freeze-normalization",
+        action="store_true",
+        help="keep the observation and return normalization (VecNormalize's statistics) "
+        "fixed during PPO at those of the warm start (--bc-episodes: the demonstrations') or "
+        "of the --init-from agent, so a cloned policy's inputs keep the scale it was fitted "
+        "in; needs --bc-episodes or --init-from",
+    )
+    parser.add_argument(
         "--init-from",
         type=Path,
         default=None,
@@ -1030,6 +1039,11 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--dagger-rounds must be at least 0, --dagger-episodes/-epochs at least 1")
     if args.bc_coef < 0 or not 0 <= args.bc_coef_decay <= 1 or args.bc_batches < 1:
         parser.error("--bc-coef must be at least 0, --bc-coef-decay in [0, 1], --bc-batches >= 1")
+    if args.freeze_normalization and not (args.bc_episodes or args.init_from is not None):
+        parser.error(
+            "--freeze-normalization keeps the normalization a warm start or a saved agent "
+            "set; a fresh agent has none yet: it needs --bc-episodes or --init-from"
+        )
     if args.bc_coef and not (args.bc_episodes and args.timesteps > 0):
         parser.error(
             "--bc-coef keeps cloning the --bc-episodes demonstrations during PPO: it needs "
@@ -1122,6 +1136,11 @@ def main(argv: list[str] | None = None) -> dict:
         regularizer = CloneRegularizer(
             demos, venv, args.bc_coef, args.bc_coef_decay, args.bc_batches, seed=args.seed
         )
+    if args.freeze_normalization:
+        # The scale the agent was fitted in (the demonstrations' or the saved agent's) stays:
+        # VecNormalize's running update would move a cloned policy's inputs under it as
+        # PPO's rollouts leave the demonstrations' states.
+        venv.training = False
     if args.timesteps:
         model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=regularizer)
     del demos  # the demonstrations can take GBs; evaluation does not need them
@@ -1162,6 +1181,7 @@ def main(argv: list[str] | None = None) -> dict:
         learning_rate=args.learning_rate,
         lr_schedule=args.lr_schedule,
         target_kl=args.target_kl,
+        freeze_normalization=args.freeze_normalization,
         init_from=None if args.init_from is None else str(args.init_from),
         **{"init_" + k: v for k, v in init_configs.items()},
         train_seconds=round(train_s, 1),

@@ -480,13 +480,30 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
     assert train_ppo.step_size(train_ppo.build_parser().parse_args([])) == 3e-4
     # The normalization went on from the first run's (one more rollout of n_steps=512
     # frames), not from scratch.
-    counts = [
-        VecNormalize.load(str(d / "vecnormalize.pkl"), DummyVecEnv([_book_env]))
-        .obs_rms["proprio"]
-        .count
-        for d in (first, second)
-    ]
+    frozen = tmp_path / "frozen"
+    kept = train_ppo.main(
+        [*base, "--init-from", str(first), "--freeze-normalization", "--out", str(frozen)]
+    )
+    assert kept["freeze_normalization"] is True and result["freeze_normalization"] is False
+    stats = {
+        d: VecNormalize.load(str(d / "vecnormalize.pkl"), DummyVecEnv([_book_env]))
+        for d in (first, second, frozen)
+    }
+    counts = [stats[d].obs_rms["proprio"].count for d in (first, second)]
     assert counts[1] - counts[0] == pytest.approx(512, abs=2) and counts[0] > 500
+    # --freeze-normalization: PPO trained on in the first run's scale, which did not move.
+    for key in ("proprio", "contact_points"):
+        assert stats[frozen].obs_rms[key].count == stats[first].obs_rms[key].count
+        np.testing.assert_array_equal(stats[frozen].obs_rms[key].var, stats[first].obs_rms[key].var)
+    assert stats[frozen].ret_rms.count == stats[first].ret_rms.count
+    assert (
+        not PPO.load(frozen / "model.zip", device="cpu")
+        .policy.state_dict()["action_net.weight"]
+        .equal(PPO.load(first / "model.zip", device="cpu").policy.state_dict()["action_net.weight"])
+    )
+    with pytest.raises(SystemExit):
+        train_ppo.main([*base, "--freeze-normalization", "--out", str(tmp_path / "fresh")])
+    assert "it needs --bc-episodes or --init-from" in capsys.readouterr().err
 
 
 def _book_env():
