@@ -112,7 +112,7 @@ AGENT_SETTINGS = (
 #: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
 SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
 #: The part of ``AGENT_SETTINGS`` that ``--init-from`` may change (a curriculum) while the
-#: observation space they give stays the saved agent's.
+#: observation and action spaces they give stay the saved agent's.
 CURRICULUM_SETTINGS = ("task_config", "env_config")
 #: The fields of ``EnvConfig`` (``--env-config``) that ``--eval-only`` may change from the
 #: training's: the sensors' noise, not the task or its timing. Such an evaluation is stored
