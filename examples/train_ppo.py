@@ -386,6 +386,31 @@ def changed_fields(trained: dict[str, str], typed: dict[str, str]) -> list[str]:
     return [key for key in typed if key not in old or old[key] != new[key]]
 
 
+def registered_configs(task: str) -> tuple[object | None, object]:
+    """The task config (None if the task has none) and the ``EnvConfig`` that ``task``'s
+    registered id builds its env with."""
+    env = gym.make(task)
+    try:
+        return getattr(env.unwrapped, "task_cfg", None), env.unwrapped.cfg
+    finally:
+        env.close()
+
+
+def config_changes(
+    registered: object | None, trained: dict[str, str], typed: dict[str, str], flag: str
+) -> list[str]:
+    """The fields of ``typed`` overrides that set ``registered`` (a config dataclass) to
+    another value than the ``trained`` overrides leave it at: a typed field equal to the
+    registered default is no change for an agent trained without it. Without a config
+    (None) every field that :func:`changed_fields` finds counts."""
+    fields = changed_fields(trained, typed)
+    if not fields or registered is None:
+        return fields
+    before = with_overrides(registered, trained, flag)
+    after = with_overrides(registered, typed, flag)
+    return [key for key in fields if getattr(before, key) != getattr(after, key)]
+
+
 def fill_from_training(args, trained: dict, out: Path) -> None:
     """Complete ``--eval-only`` options from the training's record (its eval.json).
 
@@ -447,22 +472,31 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
         )
     args.residual = trained_residual
     trained_config = dict(trained.get("task_config") or {})
-    if args.task_config and override_values(args.task_config) != override_values(trained_config):
+    trained_env = dict(trained.get("env_config") or {})
+    typed_config, typed = dict(args.task_config or {}), dict(args.env_config or {})
+    # The registered configs are read (an env built) only when a typed field differs from
+    # the record as spelt: it may still be the registered default the agent trained with.
+    registered_task = registered_env = None
+    if changed_fields(trained_config, typed_config) or changed_fields(trained_env, typed):
+        registered_task, registered_env = registered_configs(
+            args.task or task or TRAINING_DEFAULTS["task"]
+        )
+    if config_changes(registered_task, trained_config, typed_config, "--task-config"):
         raise ValueError(
             f"--task-config {args.task_config}: the agent in {out} was trained on "
             f"{trained_config or 'the registered config'} (eval.json); evaluate it there"
         )
     args.task_config = trained_config
-    trained_env = dict(trained.get("env_config") or {})
-    typed = dict(args.env_config or {})
-    other = sorted(set(changed_fields(trained_env, typed)) - set(SENSOR_FIELDS))
+    sensors = config_changes(registered_env, trained_env, typed, "--env-config")
+    other = sorted(set(sensors) - set(SENSOR_FIELDS))
     if other:
         raise ValueError(
             f"--env-config {typed}: the agent in {out} was trained on "
             f"{trained_env or 'the registered env config'} (eval.json); of its fields only the "
             f"sensors' ({', '.join(SENSOR_FIELDS)}) may differ in an evaluation, not {other}"
         )
-    args.env_config = {**trained_env, **typed}
+    # Only the sensors that differ in value: evaluate_saved stores those apart.
+    args.env_config = {**trained_env, **{key: typed[key] for key in sensors}}
     for key in ("task", "seed", "contact"):
         if getattr(args, key) is None:
             setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))

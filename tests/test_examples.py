@@ -356,6 +356,18 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
         + ["--env-config", "joint_velocity_noise_std=5e-2", *out]
     )
     assert "trained_env_config" not in respelt
+    # A typed field equal to the registered config's value (max_slide 2 cm, 6 s episodes,
+    # clean depth) is the config the agent trained with: evaluated as eval.json, as
+    # trained; another value of the same field still is not.
+    defaults = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--task-config", "max_slide=0.02"]
+        + ["--env-config", "episode_seconds=6", "depth_noise=None", *out]
+    )
+    assert defaults["task_config"] == {"slide_weight": "0"}
+    assert defaults["env_config"] == {"joint_velocity_noise_std": "0.05"}
+    assert "trained_env_config" not in defaults
+    with pytest.raises(ValueError, match="was trained on {'slide_weight': '0'}"):
+        train_ppo.main(["--eval-only", "--task-config", "max_slide=0.03", *out])
     assert sorted(p.name for p in tmp_path.glob("eval*.json")) == [
         "eval.json",
         "eval_none_joint_velocity_noise_std-0.json",
