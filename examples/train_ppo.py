@@ -622,17 +622,30 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
     seeds = [first + i for i in range(args.bc_episodes)]
     bound = env.unwrapped.action_space.high
     demos = collect_demonstrations(env, teacher, seeds, bound, reset_teacher=scripted.reset)
+    collected, teacher_success = len(demos), demos.success_rate
+    if args.bc_successful_only:
+        if not any(demos.successes):
+            env.close()
+            raise RuntimeError(
+                f"--bc-successful-only: the teacher succeeded in none of its {len(seeds)} "
+                "episodes; nothing to clone"
+            )
+        demos = demos.successful()
     report = behaviour_clone(model, venv, demos, epochs=args.bc_epochs, seed=args.seed)
+    kept = f", cloned the {len(demos.seeds)} successful ({len(demos)} frames)"
     print(
-        f"behaviour cloning: {args.bc_episodes} teacher episodes ({demos.success_rate:.0%} "
-        f"successful, {len(demos)} frames), action NLL {report.policy_nll[-1]:.3f}, "
-        f"policy std {report.action_std[-1]:.3f}"
+        f"behaviour cloning: {args.bc_episodes} teacher episodes ({teacher_success:.0%} "
+        f"successful, {collected} frames{kept if args.bc_successful_only else ''}), action "
+        f"NLL {report.policy_nll[-1]:.3f}, policy std {report.action_std[-1]:.3f}"
     )
     record = {
         "episodes": args.bc_episodes,
         "epochs": args.bc_epochs,
-        "frames": len(demos),
-        "teacher_success_rate": demos.success_rate,
+        "frames": collected,
+        "teacher_success_rate": teacher_success,
+        "successful_only": args.bc_successful_only,
+        "cloned_episodes": len(demos.seeds),
+        "cloned_frames": len(demos),
         "first_epoch_policy_nll": report.policy_nll[0],
         "final_policy_nll": report.policy_nll[-1],
         "final_value_mse": report.value_mse[-1],
@@ -931,6 +944,12 @@ def build_parser() -> argparse.ArgumentParser:
         "start; not with --recurrent",
     )
     parser.add_argument(
+        "--bc-successful-only",
+        action="store_true",
+        help="clone the teacher's successful --bc-episodes only (filtered behaviour cloning: "
+        "its failures slide, press or time out); DAgger's rounds are kept whole",
+    )
+    parser.add_argument(
         "--bc-epochs",
         type=int,
         default=30,
@@ -1083,6 +1102,8 @@ def main(argv: list[str] | None = None) -> dict:
             "--bc-coef keeps cloning the --bc-episodes demonstrations during PPO: it needs "
             "--bc-episodes and --timesteps > 0"
         )
+    if args.bc_successful_only and not args.bc_episodes:
+        parser.error("--bc-successful-only filters the --bc-episodes demonstrations: it needs them")
     if args.dagger_rounds and not args.bc_episodes:
         parser.error("--dagger-rounds refines a cloned policy: it needs --bc-episodes")
     if args.bc_episodes + args.dagger_rounds * args.dagger_episodes > DEMO_SEEDS_PER_TRAINING_SEED:

@@ -72,6 +72,33 @@ class Demonstrations:
     def success_rate(self) -> float:
         return float(np.mean(self.successes)) if self.successes else 0.0
 
+    def episodes(self, keep: Sequence[bool]) -> Demonstrations:
+        """The demonstrations of the episodes where ``keep`` (one flag per episode) is True,
+        their frames in order; ``ValueError`` if none is kept or the flags do not match the
+        episodes."""
+        keep = [bool(k) for k in keep]
+        if len(keep) != len(self.successes):
+            raise ValueError(f"episodes: {len(keep)} flags for {len(self.successes)} episodes")
+        if not any(keep):
+            raise ValueError("episodes: no episode kept")
+        # Episode index of each frame: the ends seen before it.
+        episode = np.concatenate([[0], np.cumsum(self.episode_ends)[:-1]]).astype(int)
+        frames = np.asarray(keep)[episode]
+        return Demonstrations(
+            obs={k: v[frames] for k, v in self.obs.items()},
+            actions=self.actions[frames],
+            rewards=self.rewards[frames],
+            episode_ends=self.episode_ends[frames],
+            terminated=self.terminated[frames],
+            successes=[s for s, k in zip(self.successes, keep, strict=True) if k],
+            seeds=[s for s, k in zip(self.seeds, keep, strict=True) if k],
+        )
+
+    def successful(self) -> Demonstrations:
+        """The successful episodes only (:meth:`episodes`): a teacher's failures show it
+        sliding, pressing or timing out, which a clone would copy too."""
+        return self.episodes(self.successes)
+
     def returns_to_go(self, gamma: float) -> np.ndarray:
         """(N,) discounted return from each frame to its episode's end (no bootstrap)."""
         out = np.zeros(len(self), dtype=np.float64)

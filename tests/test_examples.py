@@ -412,6 +412,7 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
         (["--bc-episodes", "-1"], "--bc-episodes must be at least 0"),
         (["--task", "ContactPanda-v0", "--bc-episodes", "2"], "no scripted baseline"),
         (["--dagger-rounds", "1"], "it needs --bc-episodes"),
+        (["--bc-successful-only"], "filters the --bc-episodes demonstrations: it needs them"),
         (["--bc-episodes", "9000", "--dagger-rounds", "6"], "must be at most 10000"),
         (["--bc-coef", "1"], "it needs --bc-episodes and --timesteps > 0"),
         (["--bc-episodes", "2", "--timesteps", "0", "--bc-coef", "1"], "--timesteps > 0"),
@@ -440,9 +441,13 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
     # With stacked frames the scripted teacher acts on the newest; the agent sees the stack.
     stacked = train_ppo.main(
         ["--bc-episodes", "1", "--bc-epochs", "1", "--timesteps", "0", "--frame-stack", "2"]
-        + [*base, "--out", str(tmp_path / "stacked")]
+        + ["--bc-successful-only", *base, "--out", str(tmp_path / "stacked")]
     )
     assert stacked["frame_stack"] == 2 and stacked["bc"]["frames"] > 0
+    # The teacher's one episode succeeded (v0's default seed): filtering keeps all of it.
+    assert stacked["bc"]["successful_only"] is True and stacked["bc"]["teacher_success_rate"] == 1
+    assert stacked["bc"]["cloned_frames"] == stacked["bc"]["frames"]
+    assert stacked["bc"]["cloned_episodes"] == 1 and bc["successful_only"] is False
 
 
 def test_bc_coef_keeps_cloning_between_ppo_updates(tmp_path):

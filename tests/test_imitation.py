@@ -183,6 +183,25 @@ def test_an_actor_drives_the_episode_and_the_teacher_labels_its_frames():
     assert len(synced) == len(demos) == 4
 
 
+def test_episodes_keeps_the_frames_of_the_chosen_episodes_in_order():
+    a = collect_demonstrations(DriftEnv(length=3), teacher, [0, 1, 2], 0.1, progress=False)
+    a.successes = [True, False, True]
+    kept = a.successful()
+    assert len(kept) == 6 and kept.seeds == [0, 2] and kept.successes == [True, True]
+    for key in a.obs:
+        np.testing.assert_array_equal(kept.obs[key], a.obs[key][np.r_[0:3, 6:9]])
+    np.testing.assert_array_equal(kept.actions, a.actions[np.r_[0:3, 6:9]])
+    assert kept.episode_ends.tolist() == [False, False, True] * 2
+    # Returns restart at each kept episode's end, as in the whole set.
+    np.testing.assert_allclose(kept.returns_to_go(0.9)[3:], a.returns_to_go(0.9)[6:])
+    only_second = a.episodes([False, True, False])
+    np.testing.assert_array_equal(only_second.rewards, a.rewards[3:6])
+    with pytest.raises(ValueError, match="no episode kept"):
+        a.episodes([False] * 3)
+    with pytest.raises(ValueError, match="2 flags for 3 episodes"):
+        a.episodes([True, True])
+
+
 def test_merge_keeps_every_frame_in_order():
     a = collect_demonstrations(DriftEnv(length=3), teacher, [0], 0.1, progress=False)
     b = collect_demonstrations(DriftEnv(length=2), teacher, [1], 0.1, progress=False)
