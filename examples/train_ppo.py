@@ -57,6 +57,7 @@ from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
 from policies.imitation import (
     CloneRegularizer,
+    CriticWarmup,
     Demonstrations,
     behaviour_clone,
     collect_demonstrations,
@@ -574,6 +575,8 @@ def evaluate_saved(args, out: Path) -> dict:
         "lr_schedule",
         "target_kl",
         "freeze_normalization",
+        "critic_warmup",
+        "critic_warmup_updates",
         "init_from",
         "init_task_config",
         "init_env_config",
@@ -944,6 +947,16 @@ def build_parser() -> argparse.ArgumentParser:
         "start; not with --recurrent",
     )
     parser.add_argument(
+        "--critic-warmup",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="the first STEPS of --timesteps update only the value function, with the policy "
+        "and the normalization held (policies.imitation.CriticWarmup): the cloned or saved "
+        "policy's critic learns its own returns before PPO moves it; needs --bc-episodes or "
+        "--init-from (default 0: off)",
+    )
+    parser.add_argument(
         "--bc-successful-only",
         action="store_true",
         help="clone the teacher's successful --bc-episodes only (filtered behaviour cloning: "
@@ -1102,6 +1115,15 @@ def main(argv: list[str] | None = None) -> dict:
             "--bc-coef keeps cloning the --bc-episodes demonstrations during PPO: it needs "
             "--bc-episodes and --timesteps > 0"
         )
+    if args.critic_warmup < 0 or args.critic_warmup >= max(args.timesteps, 1):
+        parser.error("--critic-warmup must be at least 0 and below --timesteps")
+    if args.critic_warmup and not (args.bc_episodes or args.init_from is not None):
+        parser.error(
+            "--critic-warmup fits the critic to a warm-started or saved policy; a fresh "
+            "agent's policy has nothing to keep: it needs --bc-episodes or --init-from"
+        )
+    if args.critic_warmup and args.recurrent:
+        parser.error("--critic-warmup holds a feed-forward policy; not with --recurrent")
     if args.bc_successful_only and not args.bc_episodes:
         parser.error("--bc-successful-only filters the --bc-episodes demonstrations: it needs them")
     if args.dagger_rounds and not args.bc_episodes:
@@ -1196,8 +1218,13 @@ def main(argv: list[str] | None = None) -> dict:
         # VecNormalize's running update would move a cloned policy's inputs under it as
         # PPO's rollouts leave the demonstrations' states.
         venv.training = False
+    callbacks = [regularizer] if regularizer is not None else []
+    warmup = None
+    if args.critic_warmup:
+        warmup = CriticWarmup(args.critic_warmup, venv)
+        callbacks.append(warmup)
     if args.timesteps:
-        model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=regularizer)
+        model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=callbacks or None)
     del demos  # the demonstrations can take GBs; evaluation does not need them
     train_s = time.perf_counter() - t0
     model.save(out / "model.zip")
@@ -1237,6 +1264,8 @@ def main(argv: list[str] | None = None) -> dict:
         lr_schedule=args.lr_schedule,
         target_kl=args.target_kl,
         freeze_normalization=args.freeze_normalization,
+        critic_warmup=args.critic_warmup,
+        critic_warmup_updates=None if warmup is None else warmup.updates,
         init_from=None if args.init_from is None else str(args.init_from),
         **{"init_" + k: v for k, v in init_configs.items()},
         train_seconds=round(train_s, 1),

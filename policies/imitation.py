@@ -497,7 +497,9 @@ class CloneRegularizer(BaseCallback):
     frames and fades as PPO's own returns take over. The steps use the model's own
     optimizer (PPO's learning rate and Adam state) and run between rollouts, so PPO's KL
     check compares each update's policy with the one that collected its rollout. The
-    demonstrations are normalized with ``venv``'s running statistics at each step.
+    demonstrations are normalized with ``venv``'s running statistics at each step. Updates
+    made while :class:`CriticWarmup` holds the policy are not the policy's: the term waits
+    for the first one after it, and its decay starts there.
 
     Parameters
     ----------
@@ -552,11 +554,13 @@ class CloneRegularizer(BaseCallback):
         self._rollouts += 1
         if self._rollouts == 1:
             return
+        policy = self.model.policy
+        if not any(p.requires_grad for p in policy.action_net.parameters()):
+            return  # the policy is held (CriticWarmup): that update was not the policy's
         self.updates += 1
         weight = self.coef * self.decay ** (self.updates - 1)
         if weight == 0:
             return
-        policy = self.model.policy
         keys = tuple(self.model.observation_space.spaces)
         nll_sum = 0.0
         policy.set_training_mode(True)
@@ -576,3 +580,76 @@ class CloneRegularizer(BaseCallback):
         self.history.append((weight, nll_sum / self.batches))
         self.logger.record("bc/weight", weight)
         self.logger.record("bc/policy_nll", nll_sum / self.batches)
+
+
+class CriticWarmup(BaseCallback):
+    """Train only PPO's value function for the first ``steps`` env steps of ``learn()``.
+
+    A cloned policy acts like its teacher, but its value head was fitted to the teacher's
+    returns, not to the clone's (which fail where the teacher did not): PPO's first
+    advantages are then mostly the critic's error, and small policy steps on them can
+    undo what cloning gave. During the warm-up the actor's parameters (the shared
+    features extractor, the policy MLP, the action head and its log std) get no gradient,
+    so each update fits the value function to the clone's own rollouts and the policy
+    stays the clone; ``venv``'s normalization statistics, when given, are held too (from
+    the first rollout: the reset ``learn()`` starts with comes before any callback), so the
+    clone keeps the inputs it was fitted on. From the first rollout ending past ``steps``
+    PPO trains as usual (and ``venv`` updates its statistics again if it did before).
+
+    Parameters
+    ----------
+    steps:
+        Env steps (all envs together) of the warm-up, counted from the start of ``learn()``;
+        rollouts are whole, so it ends with the first rollout that passes ``steps``.
+    venv:
+        The training's VecNormalize whose statistics are held meanwhile; None: not held.
+    """
+
+    def __init__(self, steps: int, venv: VecNormalize | None = None):
+        super().__init__()
+        if steps < 1:
+            raise ValueError(f"CriticWarmup needs steps >= 1, got {steps}")
+        self.steps, self.venv = int(steps), venv
+        self.warming = False
+        self.updates = 0  # critic-only updates done
+
+    def actor_parameters(self) -> list[torch.nn.Parameter]:
+        """The policy's parameters outside the value function's own path."""
+        policy = self.model.policy
+        if not hasattr(policy, "mlp_extractor") or hasattr(policy, "lstm_actor"):
+            raise ValueError("CriticWarmup holds feed-forward actor-critic policies only")
+        critic = [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
+        if not policy.share_features_extractor:
+            critic += list(policy.vf_features_extractor.parameters())
+        ids = {id(p) for p in critic}
+        return [p for p in policy.parameters() if id(p) not in ids]
+
+    def _hold(self, on: bool) -> None:
+        for p in self.actor_parameters():
+            p.requires_grad_(not on)
+        self.warming = on
+
+    def _on_training_start(self) -> None:
+        self._venv_trains = None if self.venv is None else self.venv.training
+        self._hold(True)
+        if self.venv is not None:
+            self.venv.training = False
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # Called after collecting and before the update that uses this rollout.
+        if self.warming and self.model.num_timesteps > self.steps:
+            self._hold(False)
+            if self.venv is not None:
+                self.venv.training = self._venv_trains
+        elif self.warming:
+            self.updates += 1
+        self.logger.record("train/critic_warmup", float(self.warming))
+
+    def _on_training_end(self) -> None:
+        if self.warming:  # learn() ended inside the warm-up: leave the policy trainable
+            self._hold(False)
+            if self.venv is not None:
+                self.venv.training = self._venv_trains

@@ -413,6 +413,8 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
         (["--task", "ContactPanda-v0", "--bc-episodes", "2"], "no scripted baseline"),
         (["--dagger-rounds", "1"], "it needs --bc-episodes"),
         (["--bc-successful-only"], "filters the --bc-episodes demonstrations: it needs them"),
+        (["--critic-warmup", "10"], "it needs --bc-episodes or --init-from"),
+        (["--bc-episodes", "1", "--timesteps", "9", "--critic-warmup", "9"], "below --timesteps"),
         (["--bc-episodes", "9000", "--dagger-rounds", "6"], "must be at most 10000"),
         (["--bc-coef", "1"], "it needs --bc-episodes and --timesteps > 0"),
         (["--bc-episodes", "2", "--timesteps", "0", "--bc-coef", "1"], "--timesteps > 0"),
@@ -465,6 +467,22 @@ def test_bc_coef_keeps_cloning_between_ppo_updates(tmp_path):
         ["--eval-only", "--eval-episodes", "1", "--no-video"] + ["--out", str(tmp_path)]
     )
     assert again["bc_regularizer"] == reg
+
+
+def test_critic_warmup_holds_the_clone_through_its_first_update(tmp_path):
+    """Two rollouts of 512 frames: the first ends inside the warm-up, so its update trains
+    the critic alone and the cloning term waits; the second update is PPO's own."""
+    result = train_ppo.main(
+        ["--bc-episodes", "1", "--bc-epochs", "1", "--bc-coef", "0.5", "--critic-warmup", "512"]
+        + ["--timesteps", "1024", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+        + ["--out", str(tmp_path)]
+    )
+    assert result["critic_warmup"] == 512 and result["critic_warmup_updates"] == 1
+    assert result["bc_regularizer"]["updates"] == 0  # after the one update, the warm-up's
+    again = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
+    )
+    assert again["critic_warmup_updates"] == 1
 
 
 def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path, capsys):

@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from policies.imitation import (
     CloneRegularizer,
+    CriticWarmup,
     Demonstrations,
     behaviour_clone,
     collect_demonstrations,
@@ -264,6 +265,50 @@ def test_clone_regularizer_pulls_ppo_toward_the_teacher_with_a_decaying_weight()
         else:
             assert regularizer.history == []
     assert errors[1.0] < 0.5 * errors[0.0], errors
+
+
+def _warmup_model() -> tuple[PPO, VecNormalize]:
+    venv = VecNormalize(DummyVecEnv([lambda: DriftEnv(length=5)]), gamma=0.9)
+    model = PPO("MultiInputPolicy", venv, n_steps=16, batch_size=16, seed=0, learning_rate=1e-2)
+    return model, venv
+
+
+def _snapshot(params) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in params]
+
+
+def _moved(before, params) -> bool:
+    return any(not torch.equal(a, p.detach()) for a, p in zip(before, params, strict=True))
+
+
+def test_critic_warmup_trains_the_value_function_alone_then_hands_back():
+    model, venv = _warmup_model()
+    policy = model.policy
+    critic = [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
+    warmup = CriticWarmup(steps=100, venv=venv)
+    model.learn(16 * 3, callback=warmup)  # 3 rollouts, all inside the warm-up
+    actor = warmup.actor_parameters()
+    actor_ids, critic_ids = {id(p) for p in actor}, {id(p) for p in critic}
+    assert id(policy.log_std) in actor_ids and not actor_ids & critic_ids
+    assert len(actor_ids) + len(critic_ids) == len(list(policy.parameters()))
+    actor_before, critic_before = _snapshot(actor), _snapshot(critic)
+    count = venv.obs_rms["pos"].count
+    warmup = CriticWarmup(steps=100, venv=venv)
+    model.learn(16 * 3, callback=warmup)
+    assert warmup.updates == 3
+    assert not _moved(actor_before, actor)  # the policy is the one it started as
+    assert _moved(critic_before, critic)  # the critic learnt
+    # Held, then handed back; the one observation counted is the reset learn() starts
+    # with, before any callback runs.
+    assert venv.obs_rms["pos"].count == count + 1 and venv.training
+    assert all(p.requires_grad for p in policy.parameters())
+    # Past the warm-up PPO moves the policy again, and the statistics update.
+    warmup = CriticWarmup(steps=16, venv=venv)
+    model.learn(16 * 3, callback=warmup)
+    assert warmup.updates == 1 and not warmup.warming
+    assert _moved(actor_before, actor) and venv.obs_rms["pos"].count > count + 2
+    with pytest.raises(ValueError, match="steps >= 1"):
+        CriticWarmup(0)
 
 
 def test_clone_regularizer_rejects_bad_settings():
