@@ -587,8 +587,9 @@ class CriticWarmup(BaseCallback):
 
     A cloned policy acts like its teacher, but its value head was fitted to the teacher's
     returns, not to the clone's (which fail where the teacher did not): PPO's first
-    advantages are then mostly the critic's error, and small policy steps on them can
-    undo what cloning gave. During the warm-up the actor's parameters (the shared
+    advantages then carry that error, and policy steps on them can undo what cloning gave
+    (on the NoSlide warm start the heads explained half or more of the clone's return
+    variance from the start, and the warm-up did not lift the agents: docs/rl_results.md). During the warm-up the actor's parameters (the shared
     features extractor, the policy MLP, the action head and its log std) get no gradient,
     so each update fits the value function to the clone's own rollouts and the policy
     stays the clone; ``venv``'s normalization statistics, when given, are held too (from
