@@ -635,11 +635,13 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
             )
         demos = demos.successful()
     report = behaviour_clone(model, venv, demos, epochs=args.bc_epochs, seed=args.seed)
-    kept = f", cloned the {len(demos.seeds)} successful ({len(demos)} frames)"
+    kept = ""
+    if args.bc_successful_only:
+        kept = f", cloned the {len(demos.seeds)} successful ({len(demos)} frames)"
     print(
         f"behaviour cloning: {args.bc_episodes} teacher episodes ({teacher_success:.0%} "
-        f"successful, {collected} frames{kept if args.bc_successful_only else ''}), action "
-        f"NLL {report.policy_nll[-1]:.3f}, policy std {report.action_std[-1]:.3f}"
+        f"successful, {collected} frames{kept}), action NLL {report.policy_nll[-1]:.3f}, "
+        f"policy std {report.action_std[-1]:.3f}"
     )
     record = {
         "episodes": args.bc_episodes,

@@ -95,8 +95,8 @@ class Demonstrations:
         )
 
     def successful(self) -> Demonstrations:
-        """The successful episodes only (:meth:`episodes`): a teacher's failures show it
-        sliding, pressing or timing out, which a clone would copy too."""
+        """The successful episodes only (:meth:`episodes`), for filtered behaviour cloning.
+        On the NoSlide warm start it cloned worse than all episodes (docs/rl_results.md)."""
         return self.episodes(self.successes)
 
     def returns_to_go(self, gamma: float) -> np.ndarray:
@@ -639,18 +639,19 @@ class CriticWarmup(BaseCallback):
     def _on_step(self) -> bool:
         return True
 
+    def _release(self) -> None:
+        self._hold(False)
+        if self.venv is not None:
+            self.venv.training = self._venv_trains
+
     def _on_rollout_end(self) -> None:
         # Called after collecting and before the update that uses this rollout.
         if self.warming and self.model.num_timesteps > self.steps:
-            self._hold(False)
-            if self.venv is not None:
-                self.venv.training = self._venv_trains
+            self._release()
         elif self.warming:
             self.updates += 1
         self.logger.record("train/critic_warmup", float(self.warming))
 
     def _on_training_end(self) -> None:
         if self.warming:  # learn() ended inside the warm-up: leave the policy trainable
-            self._hold(False)
-            if self.venv is not None:
-                self.venv.training = self._venv_trains
+            self._release()
