@@ -70,11 +70,15 @@ from policies.scripted import (
     no_contacts,
     observed_contacts,
 )
+from policies.selection import BestCheckpoint
 
 #: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
 MAP_KEYS = ("contact_heatmap",)
 #: Seeds at and above this are never used for training.
 EVAL_SEED_BASE = 1_000_000
+#: ``--select-best`` scores the policy on seeds from here (+ 1,000 x training seed + i):
+#: apart from training, demonstration and held-out evaluation seeds.
+VALIDATION_SEED_BASE = 2_000_000
 #: Teacher and DAgger episodes (``--bc-episodes``, ``--dagger-rounds``) reset with seeds
 #: from here (+ 10,000 x training seed + i): training seeds, apart from the evaluation's.
 DEMO_SEED_BASE = 500_000
@@ -310,8 +314,10 @@ def evaluate(
     episodes: int,
     video: Path | None,
     deterministic: bool = False,
+    seed_base: int = EVAL_SEED_BASE,
 ) -> dict:
-    """The policy on held-out seeds; the first episode is recorded.
+    """The policy on held-out seeds (``seed_base + 1000 x training seed + i``; the
+    validation seeds with ``seed_base=VALIDATION_SEED_BASE``); the first episode is recorded.
 
     The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
     stall where the task needs a search, so both are reported. Its samples are seeded by the
@@ -324,7 +330,7 @@ def evaluate(
     )
     venv.obs_rms = stats.obs_rms
     env = venv.envs[0]
-    seeds = [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(episodes)]
+    seeds = [seed_base + args.seed * 1000 + i for i in range(episodes)]
     successes, returns, frames = [], [], []
     for i, seed in enumerate(seeds):
         venv.seed(seed)
@@ -577,6 +583,7 @@ def evaluate_saved(args, out: Path) -> dict:
         "freeze_normalization",
         "critic_warmup",
         "critic_warmup_updates",
+        "selection",
         "init_from",
         "init_task_config",
         "init_env_config",
@@ -1052,6 +1059,23 @@ def build_parser() -> argparse.ArgumentParser:
         "the same observation space; the saved agent's are recorded as init_task_config, "
         "init_env_config",
     )
+    parser.add_argument(
+        "--select-best",
+        type=int,
+        default=0,
+        metavar="EPISODES",
+        help="score the stochastic policy's success rate on EPISODES validation seeds "
+        "(apart from the held-out ones) at the start, every --select-every steps and at the "
+        "end of training, and keep the best-scoring policy with its normalization: it is the "
+        "one saved and evaluated (default 0: off, the last policy); recorded as selection",
+    )
+    parser.add_argument(
+        "--select-every",
+        type=int,
+        default=10_000,
+        metavar="STEPS",
+        help="--select-best: env steps (all envs together) between scorings (default 10000)",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -1126,6 +1150,13 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.critic_warmup and args.recurrent:
         parser.error("--critic-warmup holds a feed-forward policy; not with --recurrent")
+    if args.select_best < 0 or args.select_best > 1000 or args.select_every < 1:
+        parser.error(
+            "--select-best must be in [0, 1000] (validation seeds of one training seed) and "
+            "--select-every at least 1"
+        )
+    if args.select_best and (args.eval_only or args.timesteps == 0):
+        parser.error("--select-best chooses among a training's policies: it needs --timesteps > 0")
     if args.bc_successful_only and not args.bc_episodes:
         parser.error("--bc-successful-only filters the --bc-episodes demonstrations: it needs them")
     if args.dagger_rounds and not args.bc_episodes:
@@ -1225,8 +1256,26 @@ def main(argv: list[str] | None = None) -> dict:
     if args.critic_warmup:
         warmup = CriticWarmup(args.critic_warmup, venv)
         callbacks.append(warmup)
+    selector = None
+    if args.select_best:
+        selector = BestCheckpoint(
+            lambda m: evaluate(
+                m, venv, args, args.select_best, None, seed_base=VALIDATION_SEED_BASE
+            )["success_rate"],
+            args.select_every,
+            venv,
+        )
+        callbacks.append(selector)
     if args.timesteps:
         model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=callbacks or None)
+    if selector is not None:
+        selector.restore()
+        print(
+            f"--select-best: kept the policy of step {selector.best_step} "
+            f"({selector.best_score:.0%} of {args.select_best} validation seeds; scored "
+            + ", ".join(f"{s}: {v:.0%}" for s, v in selector.history)
+            + ")"
+        )
     del demos  # the demonstrations can take GBs; evaluation does not need them
     train_s = time.perf_counter() - t0
     model.save(out / "model.zip")
@@ -1268,6 +1317,7 @@ def main(argv: list[str] | None = None) -> dict:
         freeze_normalization=args.freeze_normalization,
         critic_warmup=args.critic_warmup,
         critic_warmup_updates=None if warmup is None else warmup.updates,
+        selection=None if selector is None else {"episodes": args.select_best, **selector.record()},
         init_from=None if args.init_from is None else str(args.init_from),
         **{"init_" + k: v for k, v in init_configs.items()},
         train_seconds=round(train_s, 1),

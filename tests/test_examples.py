@@ -12,6 +12,7 @@ import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -483,6 +484,48 @@ def test_critic_warmup_holds_the_clone_through_its_first_update(tmp_path):
         ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
     assert again["critic_warmup_updates"] == 1
+
+
+def test_select_best_keeps_the_best_scored_policy_on_validation_seeds(
+    tmp_path, capsys, monkeypatch
+):
+    """One rollout of 512 frames: scored before it and after its update, on validation
+    seeds apart from the held-out ones; the kept policy is the one saved."""
+    scored = []
+    real = train_ppo.evaluate
+
+    def spy(model, stats, args, episodes, video, deterministic=False, **kwargs):
+        result = real(model, stats, args, episodes, video, deterministic, **kwargs)
+        scored.append((result["seeds"], [p.detach().clone() for p in model.policy.parameters()]))
+        return result
+
+    monkeypatch.setattr(train_ppo, "evaluate", spy)
+    out = ["--out", str(tmp_path)]
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    result = train_ppo.main([*base, "--select-best", "2", "--select-every", "256", *out])
+    selection = result["selection"]
+    assert selection["episodes"] == 2 and selection["every"] == 256
+    assert [s for s, _ in selection["history"]] == [0, 512]
+    assert selection["best_step"] in (0, 512)
+    best = [s for s, _ in selection["history"]].index(selection["best_step"])
+    assert selection["best_score"] == selection["history"][best][1]
+    validation = [seeds for seeds, _ in scored[:2]]
+    assert validation == [[train_ppo.VALIDATION_SEED_BASE + i for i in range(2)]] * 2
+    assert scored[2][0] == [train_ppo.EVAL_SEED_BASE]  # then the held-out seed
+    # The update moved the policy, so the saved one tells which was kept.
+    assert any(not torch.equal(a, b) for a, b in zip(*(p for _, p in scored[:2]), strict=True))
+    saved = PPO.load(tmp_path / "model.zip", device="cpu")
+    for a, b in zip(scored[best][1], saved.policy.parameters(), strict=True):
+        assert torch.equal(a, b.detach())
+    assert f"kept the policy of step {selection['best_step']}" in capsys.readouterr().out
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["selection"] == selection
+    for bad in (["--select-best", "-1"], ["--select-best", "2", "--select-every", "0"]):
+        with pytest.raises(SystemExit):
+            train_ppo.main([*base, *bad, "--out", str(tmp_path / "bad")])
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--eval-only", "--select-best", "2", *out])
+    assert "--select-best" in capsys.readouterr().err
 
 
 def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path, capsys):
