@@ -1156,7 +1156,10 @@ def main(argv: list[str] | None = None) -> dict:
             "--select-every at least 1"
         )
     if args.select_best and (args.eval_only or args.timesteps == 0):
-        parser.error("--select-best chooses among a training's policies: it needs --timesteps > 0")
+        parser.error(
+            "--select-best chooses among a training's policies: not with --eval-only, and it "
+            "needs --timesteps > 0"
+        )
     if args.bc_successful_only and not args.bc_episodes:
         parser.error("--bc-successful-only filters the --bc-episodes demonstrations: it needs them")
     if args.dagger_rounds and not args.bc_episodes:

@@ -6,7 +6,9 @@ the rollout success rate moved between about 0.5 and 0.85 over 100,000 steps
 evaluates the policy every ``every`` env steps on episodes apart from training and
 held-out evaluation (the caller's ``score``), keeps a copy of the best, and puts it back
 when asked: model selection on a validation set, as SB3's ``EvalCallback`` does by mean
-return, here by whatever ``score`` measures (success rate).
+return, here by whatever ``score`` measures (success rate). Measured there, 50 validation
+episodes a scoring were too few: the kept policies did worse on the held-out seeds than the
+last ones (docs/rl_results.md).
 """
 
 from __future__ import annotations
