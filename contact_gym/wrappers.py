@@ -335,10 +335,20 @@ class ContactMemory(gym.ObservationWrapper):
     max_age:
         Cap of ``contact_memory_age``, s; default 2 s (20 frames at 10 Hz), beyond which an
         older touch is not told apart.
+    pool_touch:
+        Remember the latest *touch* (the run of consecutive frames with contact) rather
+        than its last frame: the scored rows of all its frames, pooled, and when there
+        are more than K of them the K spread farthest apart in the world frame
+        (farthest-point sampling from the row of smallest y, so the touch's extremes are
+        kept). A held object resting on an edge rocks, and a single frame reports
+        contacts at one end of the supported span or the other; the pooled touch has
+        both. Offsets (``contact_offsets_memory``) are kept for the same rows.
     """
 
-    def __init__(self, env: gym.Env, max_age: float = 2.0):
+    def __init__(self, env: gym.Env, max_age: float = 2.0, pool_touch: bool = False):
         super().__init__(env)
+        self.pool_touch = bool(pool_touch)
+        self._pooled: dict[str, np.ndarray] | None = None  # the current touch's rows
         space = _contact_points_space(env, "ContactMemory")
         if not max_age > 0:
             raise ValueError(f"max_age must be positive (s), got {max_age}")
@@ -360,15 +370,21 @@ class ContactMemory(gym.ObservationWrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         self._memory = {key: np.zeros_like(value) for key, value in self._memory.items()}
         self._age = self.max_age
+        self._pooled = None
         return super().reset(seed=seed, options=options)
 
     def observation(self, observation: dict) -> dict:
-        if (observation["contact_points"][:, 2] > 0).any():
-            self._memory = {
-                key: np.asarray(observation[key], np.float32).copy() for key in self._remembered
-            }
+        scored = np.asarray(observation["contact_points"])[:, 2] > 0
+        if scored.any():
+            if self.pool_touch:
+                self._memory = self._pool(observation, scored)
+            else:
+                self._memory = {
+                    key: np.asarray(observation[key], np.float32).copy() for key in self._remembered
+                }
             self._age = 0.0
         else:
+            self._pooled = None  # the touch is over
             # Before the first contact the age stays at the cap: nothing was seen.
             self._age = min(self._age + self.frame_dt, self.max_age)
         out = dict(observation)
@@ -376,6 +392,41 @@ class ContactMemory(gym.ObservationWrapper):
             out[memory_key] = self._memory[key].copy()
         out["contact_memory_age"] = np.array([self._age], dtype=np.float32)
         return out
+
+    def _pool(self, observation: dict, scored: np.ndarray) -> dict[str, np.ndarray]:
+        """Add this frame's scored rows to the current touch; its K most spread rows."""
+        rows = {key: np.asarray(observation[key], np.float32)[scored] for key in self._remembered}
+        if self._pooled is None:
+            self._pooled = rows
+        else:
+            self._pooled = {key: np.vstack([self._pooled[key], rows[key]]) for key in rows}
+        points = self._pooled["contact_points"]
+        chosen = farthest_points(
+            points[:, 3:6].astype(np.float64), len(self._memory["contact_points"])
+        )
+        memory = {}
+        for key, pooled in self._pooled.items():
+            out = np.zeros_like(self._memory[key])
+            out[: len(chosen)] = pooled[chosen]
+            memory[key] = out
+        return memory
+
+
+def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
+    """Indices of up to ``k`` of the (N, 3) ``points`` spread farthest apart: greedy
+    farthest-point sampling from the point of smallest y (ties: the first), in order."""
+    n = len(points)
+    if n <= k:
+        return np.arange(n)
+    chosen = [int(np.argmin(points[:, 1]))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    while len(chosen) < k:
+        nxt = int(np.argmax(dist))
+        if dist[nxt] <= 0.0:
+            break  # the rest repeat chosen points
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
+    return np.array(chosen)
 
 
 class FrameStackKeys(gym.Wrapper):

@@ -860,6 +860,14 @@ def _main(argv: Sequence[str] | None = None) -> None:
         "(BookPolicyConfig.read_edge)",
     )
     parser.add_argument(
+        "--policy",
+        choices=("scripted", "reactive"),
+        default="scripted",
+        help="book: this module's BookInsertionPolicy, or policies.reactive.ReactiveBookPolicy "
+        "(acts on the current frame and the latest touch; --side-hint and --read-edge do not "
+        "apply)",
+    )
+    parser.add_argument(
         "--episode-seconds", type=float, default=None, help="episode length (default: the task's)"
     )
     parser.add_argument(
@@ -879,8 +887,14 @@ def _main(argv: Sequence[str] | None = None) -> None:
         parser.error(str(err))
     policy_class = TASKS[args.task].policy
     book = policy_class is BookInsertionPolicy
+    if args.policy == "reactive" and not book:
+        parser.error(f"--policy reactive acts on the book tasks, not --task {args.task}")
     kwargs = {"contact_fn": contact_fn}
-    if book:
+    if args.policy == "reactive":
+        from policies.reactive import ReactiveBookPolicy  # it builds on this module
+
+        policy_class = ReactiveBookPolicy
+    elif book:
         kwargs["config"] = BookPolicyConfig(side_hint=args.side_hint, read_edge=args.read_edge)
     policy = policy_class.for_env(env, **kwargs)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
