@@ -63,6 +63,7 @@ from policies.imitation import (
     collect_demonstrations,
     dagger,
 )
+from policies.reactive import ReactiveBookPolicy
 from policies.residual import ResidualAction
 from policies.scripted import (
     SCRIPTED_POLICIES,
@@ -72,6 +73,8 @@ from policies.scripted import (
 )
 from policies.selection import BestCheckpoint
 
+#: ``--teacher``: the teachers of ``--bc-episodes`` other than the task's scripted baseline.
+TEACHERS = {"reactive": ReactiveBookPolicy}
 #: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
 MAP_KEYS = ("contact_heatmap",)
 #: Seeds at and above this are never used for training.
@@ -107,6 +110,7 @@ AGENT_SETTINGS = (
     "stack_vectors_only",
     "hide_joint_velocities",
     "contact_memory",
+    "pool_touch",
     "contact_offsets",
     "recurrent",
     "task_config",
@@ -131,6 +135,7 @@ SWITCH_SETTINGS = {
     "stack_vectors_only": "with every key stacked",
     "hide_joint_velocities": "with the joint velocities",
     "contact_memory": "without obs['contact_memory']",
+    "pool_touch": "with the latest frame's contacts as its memory",
     "contact_offsets": "without obs['contact_offsets']",
     "recurrent": "with a feed-forward policy",
     "residual_blind_base": "on a base that reads the contacts it is given",
@@ -154,6 +159,7 @@ def make_env(
     stack_vectors_only: bool = False,
     hide_joint_velocities: bool = False,
     env_config: dict[str, str] | None = None,
+    pool_touch: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -182,7 +188,9 @@ def make_env(
     (:class:`~contact_gym.wrappers.MaskProprio`), which tell a touch's side as the
     contacts do; the baselines behind ``residual`` still read them. ``env_config``: fields
     of the task's :class:`~contact_gym.envs.EnvConfig` to change from the registered id's
-    (``{"joint_velocity_noise_std": "0.05"}``), as ``task_config`` does.
+    (``{"joint_velocity_noise_std": "0.05"}``), as ``task_config`` does. ``pool_touch``:
+    the memory holds the latest touch pooled over its frames (``ContactMemory``'s
+    ``pool_touch``); needs ``contact_memory``.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -190,6 +198,8 @@ def make_env(
         raise ValueError(
             "stack_vectors_only chooses what frame_stack stacks: it needs frame_stack >= 2"
         )
+    if pool_touch and not contact_memory:
+        raise ValueError("pool_touch chooses what contact_memory remembers: it needs it")
     if contact_memory and contact == "none":
         raise ValueError("contact_memory needs contact observations: contact='none' has none")
     if contact_offsets and contact == "none":
@@ -239,7 +249,7 @@ def make_env(
         ones = np.ones(env.action_space.shape, dtype=np.float32)
         env = RescaleAction(env, -ones, ones)
     if contact_memory:
-        env = ContactMemory(env)
+        env = ContactMemory(env, pool_touch=pool_touch)
     if hide_joint_velocities:
         env = MaskProprio(env, ("qvel",))
     if frame_stack > 1 and stack_vectors_only:
@@ -284,6 +294,7 @@ def env_from_args(args):
         args.stack_vectors_only,
         args.hide_joint_velocities,
         args.env_config,
+        args.pool_touch,
     )
 
 
@@ -621,7 +632,8 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
     other ``--contact`` sources clone the same episodes and differ only in what they see.
     """
     env = env_from_args(args)
-    scripted = SCRIPTED_POLICIES[args.task].for_env(env)
+    scripted = TEACHERS[args.teacher].for_env(env) if args.teacher else None
+    scripted = scripted or SCRIPTED_POLICIES[args.task].for_env(env)
     if args.frame_stack > 1:
         # The scripted baseline acts on the current frame: the newest of the stack.
         def teacher(obs: dict, info: dict) -> np.ndarray:
@@ -893,6 +905,14 @@ def build_parser() -> argparse.ArgumentParser:
         "with --eval-only, taken from the training",
     )
     parser.add_argument(
+        "--pool-touch",
+        action="store_true",
+        help="--contact-memory remembers the latest touch (the frames of contact in a row), "
+        "pooled: its K points spread farthest apart, not only its last frame's "
+        "(contact_gym.wrappers.ContactMemory pool_touch); with --eval-only, taken from the "
+        "training",
+    )
+    parser.add_argument(
         "--contact-offsets",
         action="store_true",
         help="add obs['contact_offsets']: the contact points in the EE frame (score, x, y, z; "
@@ -954,6 +974,15 @@ def build_parser() -> argparse.ArgumentParser:
         "agent) for N episodes in the agent's env, fit the policy and value head to them, "
         "then train PPO for --timesteps (0: evaluate the cloned policy). Default 0: no warm "
         "start; not with --recurrent",
+    )
+    parser.add_argument(
+        "--teacher",
+        choices=tuple(TEACHERS),
+        default=None,
+        help="--bc-episodes: the teacher to clone; 'reactive' (book tasks): "
+        "policies.reactive.ReactiveBookPolicy, which acts on the current frame and the "
+        "latest touch, what --contact-memory --pool-touch shows the agent (default: the "
+        "task's scripted baseline, policies.scripted)",
     )
     parser.add_argument(
         "--critic-warmup",
@@ -1162,6 +1191,14 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.bc_successful_only and not args.bc_episodes:
         parser.error("--bc-successful-only filters the --bc-episodes demonstrations: it needs them")
+    if args.teacher is not None and not args.bc_episodes:
+        parser.error("--teacher chooses whom --bc-episodes clones: it needs --bc-episodes")
+    task = args.task or TRAINING_DEFAULTS["task"]
+    if args.teacher == "reactive" and not task.startswith("BookInsertion"):
+        parser.error(f"--teacher reactive acts on the book tasks; {task} is not one")
+    if args.pool_touch and not args.contact_memory and not args.eval_only:
+        # (--eval-only takes both from the training.)
+        parser.error("--pool-touch chooses what --contact-memory remembers: it needs it")
     if args.dagger_rounds and not args.bc_episodes:
         parser.error("--dagger-rounds refines a cloned policy: it needs --bc-episodes")
     if args.bc_episodes + args.dagger_rounds * args.dagger_episodes > DEMO_SEEDS_PER_TRAINING_SEED:
@@ -1306,6 +1343,7 @@ def main(argv: list[str] | None = None) -> dict:
         stack_vectors_only=args.stack_vectors_only,
         hide_joint_velocities=args.hide_joint_velocities,
         contact_memory=args.contact_memory,
+        pool_touch=args.pool_touch,
         contact_offsets=args.contact_offsets,
         recurrent=args.recurrent,
         task_config=args.task_config,
@@ -1313,6 +1351,7 @@ def main(argv: list[str] | None = None) -> dict:
         residual=args.residual,
         residual_blind_base=args.residual_blind_base,
         bc_episodes=args.bc_episodes,
+        teacher=args.teacher,
         dagger_rounds=args.dagger_rounds,
         learning_rate=args.learning_rate,
         lr_schedule=args.lr_schedule,

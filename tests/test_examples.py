@@ -453,6 +453,38 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
     assert stacked["bc"]["cloned_episodes"] == 1 and bc["successful_only"] is False
 
 
+def test_reactive_teacher_and_pooled_touch_memory(tmp_path, capsys):
+    """--teacher reactive clones policies.reactive's controller; --pool-touch gives the
+    agent the pooled touch it reads; both are recorded and --eval-only keeps the memory."""
+    base = ["--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    for bad, message in (
+        (["--teacher", "reactive"], "it needs --bc-episodes"),
+        (["--task", "ToolPoke-v0", "--teacher", "reactive", "--bc-episodes", "1"], "book tasks"),
+        (["--pool-touch"], "it needs it"),
+    ):
+        with pytest.raises(SystemExit):
+            train_ppo.main([*bad, *base, "--out", str(tmp_path / "bad")])
+        assert message in capsys.readouterr().err
+    with pytest.raises(ValueError, match="pool_touch .* needs it"):
+        train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), pool_touch=True)
+    out = ["--out", str(tmp_path)]
+    clone = ["--bc-episodes", "2", "--bc-epochs", "1", "--timesteps", "0", "--teacher", "reactive"]
+    result = train_ppo.main([*clone, "--contact-memory", "--pool-touch", *base, *out])
+    assert result["teacher"] == "reactive" and result["pool_touch"] is True
+    assert result["bc"]["frames"] > 0 and result["bc"]["teacher_success_rate"] == 1.0
+    again = train_ppo.main(["--eval-only", *base, *out])
+    assert again["pool_touch"] is True
+    assert again["successes_mean_action"] == result["successes_mean_action"]
+    env = train_ppo.make_env(
+        "BookInsertion-v0", "ground_truth", (120, 160), contact_memory=True, pool_touch=True
+    )
+    memory = env
+    while not hasattr(memory, "pool_touch"):
+        memory = memory.env
+    assert memory.pool_touch is True
+    env.close()
+
+
 def test_bc_coef_keeps_cloning_between_ppo_updates(tmp_path):
     """Two rollouts of 512 frames: PPO updates twice, the cloning step runs between them."""
     result = train_ppo.main(
