@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
-from policies.scripted import ContactFn, _TargetPolicy, ground_truth_contacts
+from policies.scripted import BookPolicyBase
 
 
 @dataclass
@@ -84,7 +84,7 @@ class ReactivePolicyConfig:
     land_depth: float = 0.004
 
 
-class ReactiveBookPolicy(_TargetPolicy):
+class ReactiveBookPolicy(BookPolicyBase):
     """Book insertion from the current frame and the latest touch.
 
     * no touch yet: align above the estimated gap (``obs["task"]``), ``hover`` above the row,
@@ -98,38 +98,11 @@ class ReactiveBookPolicy(_TargetPolicy):
       moved to the aim and set down; landing on the row again makes a new touch;
     * in the gap: comply laterally and push down to the insertion depth.
 
-    Parameters
-    ----------
-    book_size, insert_depth, grasp_offset, contact_fn, max_step:
-        As :class:`~policies.scripted.BookInsertionPolicy`'s.
-    config:
-        :class:`ReactivePolicyConfig`; default gains when None.
+    Parameters are :class:`~policies.scripted.BookPolicyBase`'s; ``config`` is a
+    :class:`ReactivePolicyConfig`.
     """
 
-    def __init__(
-        self,
-        book_size: tuple[float, float, float] = (0.15, 0.03, 0.2),
-        insert_depth: float = 0.08,
-        grasp_offset: float = 0.0,
-        contact_fn: ContactFn = ground_truth_contacts,
-        max_step: float = 0.02,
-        config: ReactivePolicyConfig | None = None,
-    ):
-        self.book_size = np.asarray(book_size, float)
-        self.insert_depth = float(insert_depth)
-        self.hang = float(self.book_size[2] - grasp_offset)
-        self.contact_fn = contact_fn
-        self.max_step = float(max_step)
-        self.cfg = config or ReactivePolicyConfig()
-        self.reset()
-
-    @classmethod
-    def for_env(cls, env, **kwargs) -> ReactiveBookPolicy:
-        """A policy using the task geometry of a BookInsertionEnv (what the robot knows)."""
-        base = env.unwrapped
-        tc = base.task_cfg
-        bound = float(base.action_space.high[0])
-        return cls(tc.book_size, tc.insert_depth, tc.grasp_offset, max_step=bound, **kwargs)
+    config_class = ReactivePolicyConfig
 
     def reset(self) -> None:
         self.target: np.ndarray | None = None  # the commanded EE target, integrated
@@ -211,6 +184,3 @@ class ReactiveBookPolicy(_TargetPolicy):
     def _descend(self, goal: np.ndarray, height: float) -> np.ndarray:
         speed = self.cfg.slow_speed if height < self.cfg.near else self.cfg.descend_speed
         return self._move_to(goal, np.array([0.002, 0.002, speed]))
-
-    def __call__(self, obs: dict, info: dict) -> np.ndarray:
-        return self.act(obs, self.contact_fn(obs, info))

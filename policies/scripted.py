@@ -217,7 +217,65 @@ class BookPolicyConfig:
     feel_frames: int = 1
 
 
-class BookInsertionPolicy(_TargetPolicy):
+class BookPolicyBase(_TargetPolicy):
+    """What a book-insertion policy knows of its task: the held book's geometry, the
+    insertion depth, its contact signal and the action bound; subclasses name their gains'
+    dataclass (``config_class``) and define ``reset`` and ``act``.
+
+    Parameters
+    ----------
+    book_size:
+        Full extents of the held book (x depth, y thickness, z height), m.
+    insert_depth:
+        Target depth of the book bottom below the row top, m.
+    grasp_offset:
+        Height of the book's top edge above the EE site, m.
+    contact_fn:
+        ``contact_fn(obs, info) -> (N, 3)`` world contact points; default ground truth.
+    max_step:
+        Per-axis action bound of the env, m/frame.
+    config:
+        An instance of ``config_class``; its defaults when None.
+    """
+
+    config_class: type
+
+    def __init__(
+        self,
+        book_size: tuple[float, float, float] = (0.15, 0.03, 0.2),
+        insert_depth: float = 0.08,
+        grasp_offset: float = 0.0,
+        contact_fn: ContactFn = ground_truth_contacts,
+        max_step: float = 0.02,
+        config=None,
+    ):
+        self.book_size = np.asarray(book_size, float)
+        self.insert_depth = float(insert_depth)
+        self.hang = float(self.book_size[2] - grasp_offset)
+        self.contact_fn = contact_fn
+        self.max_step = float(max_step)
+        self.cfg = config or self.config_class()
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env, **kwargs):
+        """A policy using the task geometry of a BookInsertionEnv (what the robot knows)."""
+        base = env.unwrapped
+        tc = base.task_cfg
+        bound = float(base.action_space.high[0])
+        return cls(tc.book_size, tc.insert_depth, tc.grasp_offset, max_step=bound, **kwargs)
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def __call__(self, obs: dict, info: dict) -> np.ndarray:
+        return self.act(obs, self.contact_fn(obs, info))
+
+
+class BookInsertionPolicy(BookPolicyBase):
     """Contact-guided book insertion.
 
     1. *align*: bring the book above the estimated gap (``obs["task"]``), ``hover`` above
@@ -235,44 +293,10 @@ class BookInsertionPolicy(_TargetPolicy):
     5. *insert*: once the bottom is below the row top, comply laterally (the target follows
        the EE, so the gap's sides centre the book) and push down to the insertion depth.
 
-    Parameters
-    ----------
-    book_size:
-        Full extents of the held book (x depth, y thickness, z height), m.
-    insert_depth:
-        Target depth of the book bottom below the row top, m.
-    grasp_offset:
-        Height of the book's top edge above the EE site, m.
-    contact_fn:
-        ``contact_fn(obs, info) -> (N, 3)`` world contact points; default ground truth.
-    max_step:
-        Per-axis action bound of the env, m/frame.
+    Parameters are :class:`BookPolicyBase`'s; ``config`` is a :class:`BookPolicyConfig`.
     """
 
-    def __init__(
-        self,
-        book_size: tuple[float, float, float] = (0.15, 0.03, 0.2),
-        insert_depth: float = 0.08,
-        grasp_offset: float = 0.0,
-        contact_fn: ContactFn = ground_truth_contacts,
-        max_step: float = 0.02,
-        config: BookPolicyConfig | None = None,
-    ):
-        self.book_size = np.asarray(book_size, float)
-        self.insert_depth = insert_depth
-        self.hang = float(self.book_size[2] - grasp_offset)
-        self.contact_fn = contact_fn
-        self.max_step = max_step
-        self.cfg = config or BookPolicyConfig()
-        self.reset()
-
-    @classmethod
-    def for_env(cls, env, **kwargs) -> BookInsertionPolicy:
-        """A policy using the task geometry of a BookInsertionEnv (what the robot knows)."""
-        base = env.unwrapped
-        tc = base.task_cfg
-        bound = float(base.action_space.high[0])
-        return cls(tc.book_size, tc.insert_depth, tc.grasp_offset, max_step=bound, **kwargs)
+    config_class = BookPolicyConfig
 
     def reset(self) -> None:
         self.phase = "align"
@@ -496,9 +520,6 @@ class BookInsertionPolicy(_TargetPolicy):
         if abs(offset) < self.cfg.side_fraction * self.book_size[1] / 2.0:
             return 0.0
         return -float(np.sign(offset))
-
-    def __call__(self, obs: dict, info: dict) -> np.ndarray:
-        return self.act(obs, self.contact_fn(obs, info))
 
 
 def no_contacts(obs: dict, info: dict) -> np.ndarray:
