@@ -910,6 +910,11 @@ def _main(argv: Sequence[str] | None = None) -> None:
     book = policy_class is BookInsertionPolicy
     if args.policy == "reactive" and not book:
         parser.error(f"--policy reactive acts on the book tasks, not --task {args.task}")
+    if args.policy == "reactive" and (args.side_hint or not args.read_edge):
+        parser.error(
+            "--side-hint and --no-read-edge set BookInsertionPolicy's config; "
+            "--policy reactive has neither"
+        )
     kwargs = {"contact_fn": contact_fn}
     if args.policy == "reactive":
         from policies.reactive import ReactiveBookPolicy  # it builds on this module

@@ -147,3 +147,18 @@ def test_reactive_teacher_reads_what_the_pooled_memory_shows():
             done = terminated or truncated
     env.close()
     assert agree >= 5 and agree >= 4 * differ
+
+
+def test_scripted_command_line_runs_the_reactive_policy(capsys):
+    from policies import scripted
+
+    scripted._main(["--task", "book-no-slide", "--policy", "reactive", "--seeds", "1"])
+    assert "book-no-slide: 1/1 successes" in capsys.readouterr().out
+    for bad, message in (
+        (["--task", "poke", "--policy", "reactive"], "acts on the book tasks"),
+        (["--task", "book", "--policy", "reactive", "--side-hint"], "has neither"),
+        (["--task", "book", "--policy", "reactive", "--no-read-edge"], "has neither"),
+    ):
+        with pytest.raises(SystemExit):
+            scripted._main([*bad, "--seeds", "1"])
+        assert message in capsys.readouterr().err
