@@ -67,6 +67,7 @@ from policies.reactive import ReactiveBookPolicy
 from policies.residual import ResidualAction
 from policies.scripted import (
     SCRIPTED_POLICIES,
+    BookPolicyBase,
     ground_truth_contacts,
     no_contacts,
     observed_contacts,
@@ -632,8 +633,7 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
     other ``--contact`` sources clone the same episodes and differ only in what they see.
     """
     env = env_from_args(args)
-    scripted = TEACHERS[args.teacher].for_env(env) if args.teacher else None
-    scripted = scripted or SCRIPTED_POLICIES[args.task].for_env(env)
+    scripted = (TEACHERS.get(args.teacher) or SCRIPTED_POLICIES[args.task]).for_env(env)
     if args.frame_stack > 1:
         # The scripted baseline acts on the current frame: the newest of the stack.
         def teacher(obs: dict, info: dict) -> np.ndarray:
@@ -1194,7 +1194,9 @@ def main(argv: list[str] | None = None) -> dict:
     if args.teacher is not None and not args.bc_episodes:
         parser.error("--teacher chooses whom --bc-episodes clones: it needs --bc-episodes")
     task = args.task or TRAINING_DEFAULTS["task"]
-    if args.teacher == "reactive" and not task.startswith("BookInsertion"):
+    if args.teacher == "reactive" and not issubclass(
+        SCRIPTED_POLICIES.get(task, object), BookPolicyBase
+    ):
         parser.error(f"--teacher reactive acts on the book tasks; {task} is not one")
     if args.pool_touch and not args.contact_memory and not args.eval_only:
         # (--eval-only takes both from the training.)

@@ -130,11 +130,6 @@ class ReactiveBookPolicy(BookPolicyBase):
         reach = self.book_size[1] / 2.0 + cfg.edge_margin
         return lo - reach if bottom_y < 0.5 * (lo + hi) else hi + reach
 
-    def bottom_y(self, ee: np.ndarray, quat: np.ndarray) -> float:
-        """World y of the centre of the book's bottom (it hangs ``hang`` along EE z)."""
-        w, x, y, z = quat / max(np.linalg.norm(quat), 1e-12)
-        return float(ee[1] + self.hang * 2.0 * (y * z - w * x))
-
     def act(self, obs: dict, contacts: np.ndarray) -> np.ndarray:
         """Action for this frame from the observation and the (N, 3) contact points."""
         cfg = self.cfg
@@ -159,10 +154,11 @@ class ReactiveBookPolicy(BookPolicyBase):
                 return self._descend(np.array([gap_x, gap_y, down]), bottom_z - top)
             speed = np.array([cfg.approach_speed, cfg.approach_speed, cfg.descend_speed])
             return self._move_to(goal, speed)
-        aim = self.aim_from(self.touch, self.bottom_y(ee, quat), gap_y)
+        bottom_y = float(self.bottom_centre(ee, quat)[1])
+        aim = self.aim_from(self.touch, bottom_y, gap_y)
         at_aim = abs(ee[1] - aim) < cfg.aim_tol and abs(self.target[1] - aim) < cfg.aim_tol
         landed = touching and bottom_z > top - cfg.land_depth
-        if at_aim and not (landed and abs(self.bottom_y(ee, quat) - aim) > cfg.aim_tol):
+        if at_aim and not (landed and abs(bottom_y - aim) > cfg.aim_tol):
             return self._descend(np.array([gap_x, aim, down]), bottom_z - top)
         # Lift (the target first back up to the EE: it was pressed below it), then move.
         lifted = bottom_z > top + cfg.clear and not touching

@@ -265,6 +265,17 @@ class BookPolicyBase(_TargetPolicy):
         bound = float(base.action_space.high[0])
         return cls(tc.book_size, tc.insert_depth, tc.grasp_offset, max_step=bound, **kwargs)
 
+    def bottom_centre(self, ee: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """World centre of the book's bottom face (m) from the EE position and quaternion
+        (w, x, y, z; world frame), as the policy reads them from proprioception: the book
+        hangs ``hang`` below the EE along EE z.
+
+        Sliding on the row tilts the book, so its bottom is not straight below the EE.
+        """
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat / max(np.linalg.norm(quat), 1e-12))
+        return ee + self.hang * rot.reshape(3, 3)[:, 2]
+
     def reset(self) -> None:
         raise NotImplementedError
 
@@ -492,17 +503,6 @@ class BookInsertionPolicy(BookPolicyBase):
         sides = [side for side in (-1.0, 1.0) if is_open(side)] or [-1.0, 1.0]
         centre = min(sides, key=lambda side: abs(edge + side * gap_w / 2.0 - gap_y))
         return edge + centre * reach
-
-    def bottom_centre(self, ee: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """World centre of the book's bottom face (m) from the EE position and quaternion
-        (w, x, y, z; world frame), as the policy reads them from proprioception: the book
-        hangs ``hang`` below the EE along EE z.
-
-        Sliding on the row tilts the book, so its bottom is not straight below the EE.
-        """
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, quat / max(np.linalg.norm(quat), 1e-12))
-        return ee + self.hang * rot.reshape(3, 3)[:, 2]
 
     def _gap_side(self, contacts: np.ndarray, bottom: np.ndarray, top: float) -> float:
         """+1 / -1: the y direction of the gap judged from one-sided contacts; 0: no hint.
