@@ -56,6 +56,7 @@ from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
 from policies.imitation import (
+    CLONE_LR_SCHEDULES,
     CloneRegularizer,
     CriticWarmup,
     Demonstrations,
@@ -653,7 +654,14 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
                 "episodes; nothing to clone"
             )
         demos = demos.successful()
-    report = behaviour_clone(model, venv, demos, epochs=args.bc_epochs, seed=args.seed)
+    report = behaviour_clone(
+        model,
+        venv,
+        demos,
+        epochs=args.bc_epochs,
+        seed=args.seed,
+        lr_schedule=args.bc_lr_schedule,
+    )
     kept = ""
     if args.bc_successful_only:
         kept = f", cloned the {len(demos.seeds)} successful ({len(demos)} frames)"
@@ -665,6 +673,7 @@ def warm_start(model: PPO, venv: VecNormalize, args) -> tuple[dict, Demonstratio
     record = {
         "episodes": args.bc_episodes,
         "epochs": args.bc_epochs,
+        "lr_schedule": args.bc_lr_schedule,
         "frames": collected,
         "teacher_success_rate": teacher_success,
         "successful_only": args.bc_successful_only,
@@ -1007,6 +1016,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="passes over the demonstrations (--bc-episodes; default %(default)s)",
     )
     parser.add_argument(
+        "--bc-lr-schedule",
+        choices=CLONE_LR_SCHEDULES,
+        default="constant",
+        help="the cloning fit's step size (Adam, 1e-3): constant, or annealed to 0 over "
+        "the --bc-epochs on a cosine (default %(default)s); DAgger's refits keep it constant",
+    )
+    parser.add_argument(
         "--bc-coef",
         type=float,
         default=0.0,
@@ -1156,6 +1172,8 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.bc_episodes < 0 or args.bc_epochs < 1:
         parser.error("--bc-episodes must be at least 0 and --bc-epochs at least 1")
+    if args.bc_lr_schedule != "constant" and not args.bc_episodes:
+        parser.error("--bc-lr-schedule sets the cloning fit's step size: it needs --bc-episodes")
     if args.dagger_rounds < 0 or args.dagger_episodes < 1 or args.dagger_epochs < 1:
         parser.error("--dagger-rounds must be at least 0, --dagger-episodes/-epochs at least 1")
     if args.bc_coef < 0 or not 0 <= args.bc_coef_decay <= 1 or args.bc_batches < 1:

@@ -20,7 +20,7 @@ only in what they are given to imitate it with.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -332,13 +332,19 @@ def fit_normalizer(venv: VecNormalize, demos: Demonstrations, gamma: float) -> N
         venv.ret_rms.update(discounted)
 
 
+CLONE_LR_SCHEDULES = ("constant", "cosine")
+"""The step-size schedules :func:`behaviour_clone` knows."""
+
+
 @dataclass
 class CloneReport:
-    """What :func:`behaviour_clone` fitted: per epoch, the mean losses over its batches."""
+    """What :func:`behaviour_clone` fitted: per epoch, the mean losses over its batches,
+    the policy's action std (normalized action units) and the step size it ended at."""
 
     policy_nll: list[float]
     value_mse: list[float]
     action_std: list[float]
+    learning_rate: list[float] = field(default_factory=list)
 
 
 def behaviour_clone(
@@ -352,6 +358,7 @@ def behaviour_clone(
     seed: int = 0,
     progress: bool = True,
     fit_normalization: bool = True,
+    lr_schedule: str = "constant",
 ) -> CloneReport:
     """Fit ``model``'s policy to the demonstrations (in ``venv``'s normalization).
 
@@ -360,7 +367,10 @@ def behaviour_clone(
     against the discounted returns-to-go (``model.gamma``, scaled as VecNormalize scales
     rewards). Calls :func:`fit_normalizer` first unless ``fit_normalization`` is False
     (later DAgger rounds keep the scale the policy was first fitted in). A fresh Adam
-    optimizer is used, so PPO's own optimizer state is untouched.
+    optimizer is used, so PPO's own optimizer state is untouched. ``lr_schedule``
+    "cosine" anneals its step size from ``learning_rate`` to 0 over the fit's batches
+    (``torch.optim.lr_scheduler.CosineAnnealingLR``), so the last epochs settle into a
+    minimum instead of jumping about it; "constant" keeps ``learning_rate`` throughout.
 
     Raises
     ------
@@ -382,6 +392,8 @@ def behaviour_clone(
         )
     if epochs < 1 or batch_size < 1:
         raise ValueError(f"epochs and batch_size must be at least 1, got {epochs}, {batch_size}")
+    if lr_schedule not in CLONE_LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {CLONE_LR_SCHEDULES}, got {lr_schedule!r}")
     if fit_normalization:
         fit_normalizer(venv, demos, model.gamma)
     obs = normalize_vectors(venv, {k: demos.obs[k] for k in space.spaces})
@@ -392,6 +404,12 @@ def behaviour_clone(
     actions_t = torch.as_tensor(demos.actions, dtype=torch.float32)
     returns_t = torch.as_tensor(returns, dtype=torch.float32)
     optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+    batches_per_epoch = -(-len(demos) // batch_size)
+    scheduler = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs * batches_per_epoch)
+        if lr_schedule == "cosine"
+        else None
+    )
     generator = torch.Generator().manual_seed(seed)
     report = CloneReport([], [], [])
     policy.set_training_mode(True)
@@ -411,12 +429,15 @@ def behaviour_clone(
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
             optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
             nll_sum += nll.item()
             mse_sum += mse.item()
             batches += 1
         report.policy_nll.append(nll_sum / batches)
         report.value_mse.append(mse_sum / batches)
         report.action_std.append(torch.exp(policy.log_std.detach()).mean().item())
+        report.learning_rate.append(optimizer.param_groups[0]["lr"])
     policy.set_training_mode(False)
     return report
 

@@ -431,6 +431,7 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
     )
     bc = result["bc"]
     assert result["bc_episodes"] == 2 and bc["episodes"] == 2 and bc["epochs"] == 3
+    assert bc["lr_schedule"] == "constant"
     assert result["dagger_rounds"] == 2 and [r["round"] for r in bc["dagger"]] == [1, 2]
     assert bc["dagger"][0]["frames"] > bc["frames"]  # the policy-driven episode was added
     assert 0 < bc["frames"] and 0.0 <= bc["teacher_success_rate"] <= 1.0
@@ -455,12 +456,14 @@ def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
 
 def test_reactive_teacher_and_pooled_touch_memory(tmp_path, capsys):
     """--teacher reactive clones policies.reactive's controller; --pool-touch gives the
-    agent the pooled touch it reads; both are recorded and --eval-only keeps the memory."""
+    agent the pooled touch it reads (cloned here with the cosine step size); all are
+    recorded and --eval-only keeps the memory."""
     base = ["--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     for bad, message in (
         (["--teacher", "reactive"], "it needs --bc-episodes"),
         (["--task", "ToolPoke-v0", "--teacher", "reactive", "--bc-episodes", "1"], "book tasks"),
         (["--pool-touch"], "it needs it"),
+        (["--bc-lr-schedule", "cosine"], "it needs --bc-episodes"),
     ):
         with pytest.raises(SystemExit):
             train_ppo.main([*bad, *base, "--out", str(tmp_path / "bad")])
@@ -469,8 +472,10 @@ def test_reactive_teacher_and_pooled_touch_memory(tmp_path, capsys):
         train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), pool_touch=True)
     out = ["--out", str(tmp_path)]
     clone = ["--bc-episodes", "2", "--bc-epochs", "1", "--timesteps", "0", "--teacher", "reactive"]
-    result = train_ppo.main([*clone, "--contact-memory", "--pool-touch", *base, *out])
+    options = ["--contact-memory", "--pool-touch", "--bc-lr-schedule", "cosine"]
+    result = train_ppo.main([*clone, *options, *base, *out])
     assert result["teacher"] == "reactive" and result["pool_touch"] is True
+    assert result["bc"]["lr_schedule"] == "cosine"
     assert result["bc"]["frames"] > 0 and result["bc"]["teacher_success_rate"] == 1.0
     again = train_ppo.main(["--eval-only", *base, *out])
     assert again["pool_touch"] is True

@@ -154,6 +154,24 @@ def test_behaviour_clone_makes_the_policy_act_as_the_teacher():
     )
 
 
+def test_cosine_schedule_anneals_the_cloning_step_size_to_zero():
+    demos = collect_demonstrations(DriftEnv(), teacher, range(50), 0.1, progress=False)
+    model, venv = _model()
+    constant = behaviour_clone(model, venv, demos, epochs=4, batch_size=64, progress=False)
+    assert constant.learning_rate == [1e-3] * 4
+    model, venv = _model()
+    report = behaviour_clone(
+        model, venv, demos, epochs=4, batch_size=64, progress=False, lr_schedule="cosine"
+    )
+    # Half-cosine over the batches: past the peak, falling every epoch, 0 at the last batch.
+    assert 1e-3 > report.learning_rate[0] > report.learning_rate[1] > report.learning_rate[2]
+    assert report.learning_rate[1] == pytest.approx(0.5e-3, rel=0.05)
+    assert report.learning_rate[-1] == pytest.approx(0.0, abs=1e-12)
+    assert report.policy_nll[-1] < report.policy_nll[0]
+    with pytest.raises(ValueError, match="lr_schedule must be one of"):
+        behaviour_clone(model, venv, demos, progress=False, lr_schedule="linear")
+
+
 def test_behaviour_clone_rejects_mismatched_demonstrations():
     model, venv = _model()
     demos = collect_demonstrations(DriftEnv(), teacher, [0], 0.1, progress=False)
