@@ -56,6 +56,7 @@ from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
 from policies.extractors import ContactFeaturesExtractor
 from policies.imitation import (
+    CLONE_LEARNING_RATE,
     CLONE_LR_SCHEDULES,
     CloneRegularizer,
     CriticWarmup,
@@ -1019,8 +1020,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--bc-lr-schedule",
         choices=CLONE_LR_SCHEDULES,
         default="constant",
-        help="the cloning fit's step size (Adam, 1e-3): constant, or annealed to 0 over "
-        "the --bc-epochs on a cosine (default %(default)s); DAgger's refits keep it constant",
+        help=f"the cloning fit's step size (Adam, {CLONE_LEARNING_RATE:g}): constant, or "
+        "annealed to 0 over the --bc-epochs on a cosine (default %(default)s); DAgger's "
+        "refits keep it constant",
     )
     parser.add_argument(
         "--bc-coef",

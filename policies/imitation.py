@@ -334,6 +334,8 @@ def fit_normalizer(venv: VecNormalize, demos: Demonstrations, gamma: float) -> N
 
 CLONE_LR_SCHEDULES = ("constant", "cosine")
 """The step-size schedules :func:`behaviour_clone` knows."""
+CLONE_LEARNING_RATE = 1e-3
+""":func:`behaviour_clone`'s default Adam step size (the peak of its cosine schedule)."""
 
 
 @dataclass
@@ -353,7 +355,7 @@ def behaviour_clone(
     demos: Demonstrations,
     epochs: int = 30,
     batch_size: int = 256,
-    learning_rate: float = 1e-3,
+    learning_rate: float = CLONE_LEARNING_RATE,
     value_weight: float = 0.5,
     seed: int = 0,
     progress: bool = True,

@@ -22,7 +22,7 @@ import importlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -247,7 +247,7 @@ class BookPolicyBase(_TargetPolicy):
         grasp_offset: float = 0.0,
         contact_fn: ContactFn = ground_truth_contacts,
         max_step: float = 0.02,
-        config=None,
+        config: Any = None,
     ):
         self.book_size = np.asarray(book_size, float)
         self.insert_depth = float(insert_depth)
