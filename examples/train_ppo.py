@@ -54,7 +54,7 @@ from contact_gym.wrappers import (
 )
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
-from policies.extractors import ContactFeaturesExtractor
+from policies.extractors import ContactFeaturesExtractor, set_bf16
 from policies.imitation import (
     CLONE_LEARNING_RATE,
     CLONE_LR_SCHEDULES,
@@ -574,6 +574,7 @@ def evaluate_saved(args, out: Path) -> dict:
         path = out / f"eval_{'_'.join([source, *tags])}.json"
     algorithm = RecurrentPPO if args.recurrent else PPO
     model = algorithm.load(out / "model.zip", device="cpu")
+    set_bf16(model.policy, args.bf16)
     dummy = DummyVecEnv([lambda: env_from_args(args)])
     stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
     video = None if args.no_video else path.with_suffix(".mp4")
@@ -609,6 +610,9 @@ def evaluate_saved(args, out: Path) -> dict:
         model_map=model_map,
         model_weights=weights,
         seed=args.seed,
+        bf16=args.bf16,
+        # The training's compute setting, which its train_seconds were measured with.
+        train_bf16=bool(trained.get("bf16", False)),
     )
     if source != trained_source:
         result["trained_contact"] = trained_source
@@ -1123,6 +1127,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="STEPS",
         help="--select-best: env steps (all envs together) between scorings (default 10000)",
     )
+    parser.add_argument(
+        "--bf16",
+        action="store_true",
+        help="run the features extractor's heatmap CNN under bfloat16 autocast (cloning, "
+        "PPO and evaluation): about twice as fast on a CPU with AMX or AVX-512 BF16, slower "
+        "without (benchmarks/extractor_speed.py); a compute setting, not the agent's",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--eval-only",
@@ -1300,6 +1311,7 @@ def main(argv: list[str] | None = None) -> dict:
         model, venv = continue_from(args.init_from, venv, args, out)
     else:
         model, venv = new_agent(venv, args, out)
+    set_bf16(model.policy, args.bf16)
     t0 = time.perf_counter()
     clone, demos = warm_start(model, venv, args) if args.bc_episodes else (None, None)
     clone_s = time.perf_counter() - t0
@@ -1384,6 +1396,7 @@ def main(argv: list[str] | None = None) -> dict:
         selection=None if selector is None else {"episodes": args.select_best, **selector.record()},
         init_from=None if args.init_from is None else str(args.init_from),
         **{"init_" + k: v for k, v in init_configs.items()},
+        bf16=args.bf16,
         train_seconds=round(train_s, 1),
         eval_seconds=round(time.perf_counter() - t0, 1),
     )

@@ -4,6 +4,11 @@
 ``contact_heatmap`` from :class:`contact_gym.wrappers.Im2ContactObservation`, through a
 small CNN, and flattens all other Box entries (``proprio``, ``contact_points``, ``task``,
 ...) into an MLP; the two feature vectors are concatenated.
+
+The CNN is most of a heatmap agent's training cost on a CPU. ``bf16=True`` (or
+:func:`set_bf16` on a loaded policy) runs it under bfloat16 autocast, about twice as fast
+on a CPU with AMX or AVX-512 BF16 (``benchmarks/extractor_speed.py``); the weights, the MLP
+and the features handed on stay float32.
 """
 
 from __future__ import annotations
@@ -71,6 +76,11 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
         MLP. None: judged from the shapes (2-D with both sides at least ``MIN_MAP_SIDE``, or
         such a map with up to ``MAX_MAP_CHANNELS`` leading channels). Name them when frames
         are stacked: 8 or more stacked frames of a vector look like an image by shape.
+    bf16:
+        Run the CNN under bfloat16 autocast (its weights stay float32; its output is cast
+        back). Faster where the CPU has bfloat16 units (AMX, AVX-512 BF16), slower where it
+        has none; a compute setting, not part of the network (:func:`set_bf16` switches it
+        on a loaded policy).
     """
 
     def __init__(
@@ -81,6 +91,7 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
         mlp_features: int = 128,
         exclude: tuple[str, ...] = DEFAULT_EXCLUDE,
         map_keys: tuple[str, ...] | None = None,
+        bf16: bool = False,
     ):
         if map_keys is not None:
             _check_map_keys(observation_space, map_keys, exclude)
@@ -97,6 +108,7 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
         features_dim = cnn_features * len(maps) + (mlp_features if vec_keys else 0)
         super().__init__(observation_space, features_dim=features_dim)
         self.map_keys, self.vec_keys = maps, vec_keys
+        self.bf16 = bool(bf16)
 
         self.cnns = nn.ModuleDict()
         for key in maps:
@@ -131,8 +143,20 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
             x = observations[key]
             if x.dim() == 3:
                 x = x.unsqueeze(1)
-            parts.append(self.cnns[key](x.float()))
+            with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                features = self.cnns[key](x.float())
+            parts.append(features.float())
         if self.vec_keys:
             flat = [observations[k].float().flatten(start_dim=1) for k in self.vec_keys]
             parts.append(self.mlp(torch.cat(flat, dim=1)))
         return torch.cat(parts, dim=1)
+
+
+def set_bf16(module: nn.Module, enabled: bool) -> int:
+    """Switch bfloat16 autocast of the CNN (``ContactFeaturesExtractor.bf16``) on or off in
+    every :class:`ContactFeaturesExtractor` inside ``module`` (e.g. an SB3 policy, whose
+    actor and critic may hold one each). Returns how many were set."""
+    extractors = [m for m in module.modules() if isinstance(m, ContactFeaturesExtractor)]
+    for extractor in extractors:
+        extractor.bf16 = bool(enabled)
+    return len(extractors)

@@ -16,6 +16,8 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from policies import extractors
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 import gap_side_probe  # noqa: E402
@@ -30,7 +32,7 @@ def test_rollout_writes_video_and_contact_sheet(tmp_path):
     assert sheet is not None and sheet.shape[1] == 4 * 320
 
 
-def test_train_ppo_trains_evaluates_and_saves(tmp_path):
+def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
     result = train_ppo.main(
         ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--out", str(tmp_path)]
     )
@@ -42,10 +44,20 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path):
     for key in ("successes", "successes_mean_action"):  # one per held-out seed
         assert len(saved[key]) == len(saved["seeds"]) == 1
     assert float(saved["successes"][0]) == saved["success_rate"]
+    assert saved["bf16"] is False
+    switched = []
+
+    def spy(policy, enabled):
+        switched.append((extractors.set_bf16(policy, enabled), enabled))
+
+    monkeypatch.setattr(train_ppo, "set_bf16", spy)
     again = train_ppo.main(
-        ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
+        ["--eval-only", "--bf16", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
     assert again["timesteps"] == 64 and again["observe_target"] is False
+    # The loaded policy's extractor ran the CNN in bfloat16; the record tells both runs'.
+    assert switched == [(1, True)]
+    assert again["bf16"] is True and again["train_bf16"] is False
     with pytest.raises(ValueError, match="trained without obs\\['target_offset'\\]"):
         train_ppo.main(["--eval-only", "--observe-target", "--no-video", "--out", str(tmp_path)])
 

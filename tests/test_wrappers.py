@@ -357,6 +357,69 @@ def test_extractor_takes_stacked_frames_as_channels():
         ContactFeaturesExtractor(flat, map_keys=("task",))
 
 
+def test_extractor_bf16_cnn_matches_float32_and_is_switched_on_a_policy():
+    """bf16=True runs the heatmap CNN under bfloat16 autocast: float32 features within
+    bfloat16's rounding of the float32 run's, gradients reach the CNN's float32 weights, and
+    set_bf16 switches every extractor of a policy (actor's and critic's)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policies.extractors import ContactFeaturesExtractor, set_bf16
+
+    space = gym.spaces.Dict(
+        {
+            "contact_heatmap": gym.spaces.Box(0, 1, (45, 55), np.float32),
+            "proprio": gym.spaces.Box(-1, 1, (21,), np.float32),
+        }
+    )
+    torch.manual_seed(0)
+    ex = ContactFeaturesExtractor(space)
+    assert not ex.bf16
+    rng = np.random.default_rng(0)
+    batch = {
+        k: torch.as_tensor(rng.random((8, *v.shape), dtype=np.float32))
+        for k, v in space.spaces.items()
+    }
+    exact = ex(batch)
+    ex.bf16 = True
+    approx = ex(batch)
+    assert approx.dtype == torch.float32
+    scale = float(exact.abs().max())
+    assert scale > 0
+    error = float((approx - exact).abs().max()) / scale
+    assert 0 < error < 0.02  # bfloat16 rounds (8 bits of mantissa): close, not equal
+    approx.sum().backward()
+    weight = ex.cnns["contact_heatmap"][0].weight
+    assert weight.dtype == torch.float32 and weight.grad is not None
+    assert float(weight.grad.abs().sum()) > 0
+    assert ContactFeaturesExtractor(space, bf16=True).bf16
+
+    def make():
+        return _wrapped(source="ground_truth", drop_keys=("depth",))
+
+    vec = DummyVecEnv([make])
+    model = PPO(
+        "MultiInputPolicy",
+        vec,
+        policy_kwargs={
+            "features_extractor_class": ContactFeaturesExtractor,
+            "share_features_extractor": False,
+        },
+        n_steps=16,
+        batch_size=16,
+        device="cpu",
+    )
+    assert set_bf16(model.policy, True) == 2  # the actor's and the critic's
+    assert all(m.bf16 for m in model.policy.modules() if isinstance(m, ContactFeaturesExtractor))
+    obs = vec.reset()
+    action, _ = model.predict(obs)
+    assert np.isfinite(action).all()
+    assert set_bf16(model.policy, False) == 2
+    assert not model.policy.pi_features_extractor.bf16
+    vec.close()
+
+
 class _OnePeak:
     """A stand-in predictor whose map has one weak peak, as a calibrated network's are."""
 
