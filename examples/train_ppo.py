@@ -1131,8 +1131,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--bf16",
         action="store_true",
         help="run the features extractor's heatmap CNN under bfloat16 autocast (cloning, "
-        "PPO and evaluation): about twice as fast on a CPU with AMX or AVX-512 BF16, slower "
-        "without (benchmarks/extractor_speed.py); a compute setting, not the agent's",
+        "PPO and evaluation): its minibatches 1.7-1.9x faster on a CPU with AMX (a cloning "
+        "fit 1.5x), slower without bfloat16 units (benchmarks/extractor_speed.py); a "
+        "compute setting, not the agent's",
     )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(

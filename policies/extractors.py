@@ -6,9 +6,9 @@ small CNN, and flattens all other Box entries (``proprio``, ``contact_points``, 
 ...) into an MLP; the two feature vectors are concatenated.
 
 The CNN is most of a heatmap agent's training cost on a CPU. ``bf16=True`` (or
-:func:`set_bf16` on a loaded policy) runs it under bfloat16 autocast, about twice as fast
-on a CPU with AMX or AVX-512 BF16 (``benchmarks/extractor_speed.py``); the weights, the MLP
-and the features handed on stay float32.
+:func:`set_bf16` on a loaded policy) runs it under bfloat16 autocast: a minibatch 1.7-1.9x
+faster on a CPU with AMX (``benchmarks/extractor_speed.py``); the weights, the MLP and the
+features handed on stay float32.
 """
 
 from __future__ import annotations
