@@ -143,9 +143,12 @@ class ContactFeaturesExtractor(BaseFeaturesExtractor):
             x = observations[key]
             if x.dim() == 3:
                 x = x.unsqueeze(1)
-            with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            if self.bf16:
+                with torch.autocast(x.device.type, dtype=torch.bfloat16):
+                    features = self.cnns[key](x.float()).float()
+            else:  # no autocast context to enter on every rollout step
                 features = self.cnns[key](x.float())
-            parts.append(features.float())
+            parts.append(features)
         if self.vec_keys:
             flat = [observations[k].float().flatten(start_dim=1) for k in self.vec_keys]
             parts.append(self.mlp(torch.cat(flat, dim=1)))
