@@ -611,8 +611,9 @@ def evaluate_saved(args, out: Path) -> dict:
         model_weights=weights,
         seed=args.seed,
         bf16=args.bf16,
-        # The training's compute setting, which its train_seconds were measured with.
-        train_bf16=bool(trained.get("bf16", False)),
+        # The training's compute setting, which its train_seconds were measured with (an
+        # earlier --eval-only's record holds it as train_bf16, its own run as bf16).
+        train_bf16=bool(trained.get("train_bf16", trained.get("bf16", False))),
     )
     if source != trained_source:
         result["trained_contact"] = trained_source

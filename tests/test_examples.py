@@ -58,6 +58,11 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
     # The loaded policy's extractor ran the CNN in bfloat16; the record tells both runs'.
     assert switched == [(1, True)]
     assert again["bf16"] is True and again["train_bf16"] is False
+    # A second evaluation reads that record: the training's setting is still the one kept.
+    third = train_ppo.main(
+        ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
+    )
+    assert third["bf16"] is False and third["train_bf16"] is False
     with pytest.raises(ValueError, match="trained without obs\\['target_offset'\\]"):
         train_ppo.main(["--eval-only", "--observe-target", "--no-video", "--out", str(tmp_path)])
 
