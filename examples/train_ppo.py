@@ -91,6 +91,9 @@ DEMO_SEED_BASE = 500_000
 DEMO_SEEDS_PER_TRAINING_SEED = 10_000
 #: Values of the options left out when training. ``--eval-only`` takes those left out from
 #: the training's eval.json instead, so a saved agent is evaluated as it was trained.
+#: PPO's rollout and update sizes (``--n-steps``, ``--batch-size``, ``--n-epochs``): frames
+#: per env per rollout, frames per minibatch, passes over a rollout.
+PPO_N_STEPS, PPO_BATCH_SIZE, PPO_N_EPOCHS = 512, 256, 10
 TRAINING_DEFAULTS = {
     "task": "BookInsertion-v0",
     "contact": "ground_truth",
@@ -595,6 +598,9 @@ def evaluate_saved(args, out: Path) -> dict:
         "learning_rate",
         "lr_schedule",
         "target_kl",
+        "n_steps",
+        "batch_size",
+        "n_epochs",
         "freeze_normalization",
         "critic_warmup",
         "critic_warmup_updates",
@@ -750,9 +756,9 @@ def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
     model = algorithm(
         policy,
         venv,
-        n_steps=512,
-        batch_size=256,
-        n_epochs=10,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
         learning_rate=step_size(args),
         target_kl=args.target_kl,
         gamma=0.98,
@@ -817,12 +823,19 @@ def check_init_from(init: Path, args) -> dict[str, dict]:
 def continue_from(init: Path, venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
     """``--init-from``: the agent saved in ``init`` (its weights and normalization, checked
     by :func:`check_init_from`) on ``venv``, to train on with this run's learning rate,
-    ``target_kl`` and seed."""
+    ``target_kl``, rollout and update sizes and seed."""
     stats = VecNormalize.load(str(init / "vecnormalize.pkl"), venv)
     stats.training, stats.norm_reward = True, True
     algorithm = RecurrentPPO if args.recurrent else PPO
+    # SB3 sets these before it builds the rollout buffer, so the buffer takes n_steps.
     model = algorithm.load(
-        init / "model.zip", env=stats, device="cpu", tensorboard_log=str(out / "tb")
+        init / "model.zip",
+        env=stats,
+        device="cpu",
+        tensorboard_log=str(out / "tb"),
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
     )
     model.learning_rate, model.target_kl = step_size(args), args.target_kl
     model._setup_lr_schedule()  # the optimizer's rate is read from this schedule
@@ -1092,6 +1105,27 @@ def build_parser() -> argparse.ArgumentParser:
         "warm-started policy from being torn from what it was fitted to",
     )
     parser.add_argument(
+        "--n-steps",
+        type=int,
+        default=PPO_N_STEPS,
+        help="PPO's rollout: frames per env between updates (an update learns from "
+        "n-steps x n-envs frames; default %(default)s). Longer rollouts average the policy "
+        "gradient over more episodes: what a warm-started policy with a small std needs, "
+        "whose gradient from a short rollout is mostly noise",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=PPO_BATCH_SIZE,
+        help="PPO's minibatch, frames (at most n-steps x n-envs; default %(default)s)",
+    )
+    parser.add_argument(
+        "--n-epochs",
+        type=int,
+        default=PPO_N_EPOCHS,
+        help="PPO's passes over each rollout (default %(default)s)",
+    )
+    parser.add_argument(
         "--freeze-normalization",
         action="store_true",
         help="keep the observation and return normalization (VecNormalize's statistics) "
@@ -1250,6 +1284,13 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.learning_rate <= 0 or (args.target_kl is not None and args.target_kl <= 0):
         parser.error("--learning-rate and --target-kl must be positive")
+    if min(args.n_steps, args.batch_size, args.n_epochs) < 1:
+        parser.error("--n-steps, --batch-size and --n-epochs must be at least 1")
+    if args.batch_size > args.n_steps * args.n_envs:
+        parser.error(
+            f"--batch-size {args.batch_size} is more than a rollout holds (--n-steps "
+            f"{args.n_steps} x --n-envs {args.n_envs} = {args.n_steps * args.n_envs} frames)"
+        )
     if args.bc_episodes and args.eval_only:
         parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
     if args.timesteps < 0 or (args.timesteps == 0 and not args.bc_episodes):
@@ -1392,6 +1433,9 @@ def main(argv: list[str] | None = None) -> dict:
         learning_rate=args.learning_rate,
         lr_schedule=args.lr_schedule,
         target_kl=args.target_kl,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
         freeze_normalization=args.freeze_normalization,
         critic_warmup=args.critic_warmup,
         critic_warmup_updates=None if warmup is None else warmup.updates,

@@ -590,6 +590,8 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
         (["--observe-target"], "trained with observe_target=False"),
         (["--contact", "none"], "trained with contact='ground_truth'"),
         (["--bc-episodes", "1"], "not with --bc-episodes"),
+        (["--batch-size", "513"], "more than a rollout holds (--n-steps 512 x --n-envs 1"),
+        (["--n-epochs", "0"], "--n-epochs must be at least 1"),
     ):
         with pytest.raises(SystemExit):
             train_ppo.main([*base, *bad, "--init-from", str(first), "--out", str(second)])
@@ -599,18 +601,23 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
     assert "--init-from needs" in capsys.readouterr().err
     result = train_ppo.main(
         [*base, "--init-from", str(first), "--learning-rate", "1e-5", "--target-kl", "0.01"]
-        + ["--lr-schedule", "linear", "--out", str(second)]
+        + ["--lr-schedule", "linear", "--n-steps", "256", "--batch-size", "64"]
+        + ["--n-epochs", "3", "--out", str(second)]
     )
     assert result["init_from"] == str(first) and result["learning_rate"] == 1e-5
     assert result["target_kl"] == 0.01 and result["lr_schedule"] == "linear"
+    assert (result["n_steps"], result["batch_size"], result["n_epochs"]) == (256, 64, 3)
     assert "init_task_config" not in result and "init_env_config" not in result
     loaded = PPO.load(second / "model.zip", device="cpu")
     assert loaded.target_kl == 0.01 and loaded.lr_schedule(1.0) == pytest.approx(1e-5)
+    # The saved agent's rollout size (512) gave way to this run's.
+    assert (loaded.n_steps, loaded.batch_size, loaded.n_epochs) == (256, 64, 3)
+    assert PPO.load(first / "model.zip", device="cpu").n_steps == train_ppo.PPO_N_STEPS
     # Annealed over this run's steps, not the first run's.
     assert loaded.lr_schedule(0.25) == pytest.approx(2.5e-6)
     assert loaded.lr_schedule(0.0) == 0.0
     assert train_ppo.step_size(train_ppo.build_parser().parse_args([])) == 3e-4
-    # The normalization went on from the first run's (one more rollout of n_steps=512
+    # The normalization went on from the first run's (one more rollout of n_steps=256
     # frames), not from scratch.
     frozen = tmp_path / "frozen"
     kept = train_ppo.main(
@@ -622,7 +629,7 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
         for d in (first, second, frozen)
     }
     counts = [stats[d].obs_rms["proprio"].count for d in (first, second)]
-    assert counts[1] - counts[0] == pytest.approx(512, abs=2) and counts[0] > 500
+    assert counts[1] - counts[0] == pytest.approx(256, abs=2) and counts[0] > 500
     # --freeze-normalization: PPO trained on in the first run's scale, which did not move.
     for key in ("proprio", "contact_points"):
         assert stats[frozen].obs_rms[key].count == stats[first].obs_rms[key].count

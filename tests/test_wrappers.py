@@ -385,9 +385,9 @@ def test_extractor_bf16_cnn_matches_float32_and_is_switched_on_a_policy():
     ex.bf16 = True
     approx = ex(batch)
     assert approx.dtype == torch.float32
-    scale = float(exact.abs().max())
+    scale = float(exact.detach().abs().max())
     assert scale > 0
-    error = float((approx - exact).abs().max()) / scale
+    error = float((approx - exact).detach().abs().max()) / scale
     assert 0 < error < 0.02  # bfloat16 rounds (8 bits of mantissa): close, not equal
     approx.sum().backward()
     weight = ex.cnns["contact_heatmap"][0].weight
