@@ -89,11 +89,11 @@ VALIDATION_SEED_BASE = 2_000_000
 #: from here (+ 10,000 x training seed + i): training seeds, apart from the evaluation's.
 DEMO_SEED_BASE = 500_000
 DEMO_SEEDS_PER_TRAINING_SEED = 10_000
-#: Values of the options left out when training. ``--eval-only`` takes those left out from
-#: the training's eval.json instead, so a saved agent is evaluated as it was trained.
 #: PPO's rollout and update sizes (``--n-steps``, ``--batch-size``, ``--n-epochs``): frames
 #: per env per rollout, frames per minibatch, passes over a rollout.
 PPO_N_STEPS, PPO_BATCH_SIZE, PPO_N_EPOCHS = 512, 256, 10
+#: Values of the options left out when training. ``--eval-only`` takes those left out from
+#: the training's eval.json instead, so a saved agent is evaluated as it was trained.
 TRAINING_DEFAULTS = {
     "task": "BookInsertion-v0",
     "contact": "ground_truth",
@@ -1110,8 +1110,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=PPO_N_STEPS,
         help="PPO's rollout: frames per env between updates (an update learns from "
         "n-steps x n-envs frames; default %(default)s). Longer rollouts average the policy "
-        "gradient over more episodes: what a warm-started policy with a small std needs, "
-        "whose gradient from a short rollout is mostly noise",
+        "gradient over more episodes (on the NoSlide warm start 2048 did not lift the "
+        "clones: docs/rl_results.md)",
     )
     parser.add_argument(
         "--batch-size",
