@@ -1286,6 +1286,8 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--learning-rate and --target-kl must be positive")
     if min(args.n_steps, args.batch_size, args.n_epochs) < 1:
         parser.error("--n-steps, --batch-size and --n-epochs must be at least 1")
+    if args.n_steps * args.n_envs < 2:  # SB3 asserts it (advantages need two frames)
+        parser.error("--n-steps x --n-envs must be at least 2 (frames in a rollout)")
     if args.batch_size > args.n_steps * args.n_envs:
         parser.error(
             f"--batch-size {args.batch_size} is more than a rollout holds (--n-steps "

@@ -592,6 +592,7 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
         (["--bc-episodes", "1"], "not with --bc-episodes"),
         (["--batch-size", "513"], "more than a rollout holds (--n-steps 512 x --n-envs 1"),
         (["--n-epochs", "0"], "--n-epochs must be at least 1"),
+        (["--n-steps", "1"], "--n-steps x --n-envs must be at least 2"),
     ):
         with pytest.raises(SystemExit):
             train_ppo.main([*base, *bad, "--init-from", str(first), "--out", str(second)])
