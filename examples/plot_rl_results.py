@@ -69,17 +69,11 @@ def mean_and_error(values: Sequence[float]) -> tuple[float, float]:
 
 
 def format_mean(values: Sequence[float]) -> str:
-    """``"83.0% ± 2.1"`` (one decimal, half away from zero as the README's tables round);
-    one seed: ``"83%"``."""
+    """``"83.0% ± 2.1"`` (one decimal); one seed: ``"83%"``."""
     if len(values) == 1:
         return f"{values[0]:g}%"
     mean, error = mean_and_error(values)
-    return f"{_round1(mean):.1f}% ± {_round1(error):.1f}"
-
-
-def _round1(value: float) -> float:
-    # Python's round() rounds halves to even (2.25 -> 2.2); the tables were written by hand.
-    return math.floor(abs(value) * 10.0 + 0.5 + 1e-9) / 10.0 * math.copysign(1.0, value)
+    return f"{mean:.1f}% ± {error:.1f}"
 
 
 def _seeds(text: str, where: str) -> tuple[float, ...]:
@@ -107,8 +101,8 @@ def load_results(path: str | Path = DEFAULT_CSV) -> list[ResultLine]:
             f"{path}: expected the columns {','.join(COLUMNS)}, got {reader.fieldnames}"
         )
     lines, seen = [], set()
-    for number, row in enumerate(reader, start=2):
-        where = f"{path}, data line {number - 1}"
+    for number, row in enumerate(reader, start=1):
+        where = f"{path}, data line {number}"
         if None in row or any(row[c] is None for c in COLUMNS):
             raise ValueError(f"{where}: expected {len(COLUMNS)} fields")
         if row["source"] not in SOURCES:
