@@ -15,8 +15,9 @@ side, next to the contacts and to always guessing the commoner side.
     python examples/gap_side_probe.py --task BookInsertionNoSlide-v0 --episodes 300
 
 Measured there (seeds 0-299, 217 first touches on an edge): the contacts 98.2%, the joint
-velocities alone 96.8%, the EE pose 66.8%, the joint angles 59.4%, the estimate 64.5%, the
-rest of the proprioception with the target's lead 75.6%: the arm's motion as the book tips
+velocities alone 96.8%, the EE pose 66.8%, the EE position 55.8% (74.7% with the target's
+lead), the joint angles 59.4%, the estimate 64.5%, the rest of the proprioception with the
+target's lead 75.6%: the arm's motion as the book tips
 on the edge tells the side nearly as well as the contacts do, so an agent without contact
 observations is not blind to it.
 
@@ -51,6 +52,9 @@ FEATURE_GROUPS = {
     "joint velocities (7)": PROPRIO_SLICES["qvel"],
     "joint angles (7)": PROPRIO_SLICES["qpos"],
     "EE pose (7)": slice(PROPRIO_SLICES["ee_pos"].start, PROPRIO_SLICES["ee_quat"].stop),
+    "EE position (3)": PROPRIO_SLICES["ee_pos"],
+    # Position-only observations (common for EE-position control) still carry the lead.
+    "EE position and the lead (6)": np.r_[PROPRIO_SLICES["ee_pos"], 25:28],
     "estimate relative to the EE (4)": slice(21, 25),
     "impedance target's lead (3)": slice(25, 28),
     "proprio without joint velocities, and the lead": np.r_[0:7, 14:21, 25:28],
