@@ -14,6 +14,7 @@ last ones (docs/rl_results.md).
 from __future__ import annotations
 
 import copy
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -60,15 +61,19 @@ class BestCheckpoint(BaseCallback):
         self.history: list[tuple[int, float]] = []
         self.best_step: int | None = None
         self.best_score = -np.inf
+        #: Wall-clock seconds spent scoring, which a training's own time then includes.
+        self.seconds = 0.0
         self._best: dict | None = None
         self._next = 0
 
     def _evaluate(self) -> None:
         steps = int(self.model.num_timesteps)
         torch_state, np_state = torch.get_rng_state(), np.random.get_state()
+        start = time.perf_counter()
         try:
             value = float(self.score(self.model))
         finally:
+            self.seconds += time.perf_counter() - start
             torch.set_rng_state(torch_state)
             np.random.set_state(np_state)
         self.history.append((steps, value))
@@ -109,4 +114,5 @@ class BestCheckpoint(BaseCallback):
             "history": [[s, v] for s, v in self.history],
             "best_step": self.best_step,
             "best_score": None if self.best_step is None else self.best_score,
+            "seconds": round(self.seconds, 1),
         }

@@ -563,6 +563,8 @@ def test_select_best_keeps_the_best_scored_policy_on_validation_seeds(
     assert selection["best_step"] in (0, 512)
     best = [s for s, _ in selection["history"]].index(selection["best_step"])
     assert selection["best_score"] == selection["history"][best][1]
+    # The scorings' time is recorded apart, and is part of the training's.
+    assert 0 < selection["seconds"] <= result["train_seconds"]
     validation = [seeds for seeds, _ in scored[:2]]
     assert validation == [[train_ppo.VALIDATION_SEED_BASE + i for i in range(2)]] * 2
     assert scored[2][0] == [train_ppo.EVAL_SEED_BASE]  # then the held-out seed

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,6 +12,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from policies.selection import BestCheckpoint
+
+SCORE_SECONDS = 0.05  # a scoring's stand-in cost, so the time spent scoring can be checked
 
 
 def _model() -> tuple[PPO, VecNormalize]:
@@ -33,6 +37,7 @@ class ScriptedScore:
 
     def __call__(self, model: PPO) -> float:
         torch.rand(5), np.random.rand(5)
+        time.sleep(SCORE_SECONDS)
         self.seen.append((_params(model), self.venv.obs_rms.mean.copy()))
         return self.scores[len(self.seen) - 1]
 
@@ -44,7 +49,9 @@ def test_best_checkpoint_restores_the_best_policy_and_leaves_training_unchanged(
     model, venv = _model()
     score = ScriptedScore([0.1, 0.6, 0.3, 0.6, 0.2], venv)
     selector = BestCheckpoint(score, every=32, venv=venv)
+    start = time.perf_counter()
     model.learn(32 * 4, callback=selector)
+    learn_seconds = time.perf_counter() - start
     # Scored before each of the 4 rollouts and after the last update.
     assert [s for s, _ in selector.history] == [0, 32, 64, 96, 128]
     assert [v for _, v in selector.history] == [0.1, 0.6, 0.3, 0.6, 0.2]
@@ -59,7 +66,12 @@ def test_best_checkpoint_restores_the_best_policy_and_leaves_training_unchanged(
     for a, b in zip(best_params, _params(model), strict=True):
         assert torch.equal(a, b)
     np.testing.assert_array_equal(venv.obs_rms.mean, best_mean)
-    assert selector.record() == {
+    # The time spent scoring is counted: at least the five scorings' stand-in cost, and
+    # less than all of learn(), which also ran four rollouts and updates.
+    assert 5 * SCORE_SECONDS <= selector.seconds < learn_seconds
+    record = selector.record()
+    assert record.pop("seconds") == round(selector.seconds, 1)
+    assert record == {
         "every": 32,
         "history": [[0, 0.1], [32, 0.6], [64, 0.3], [96, 0.6], [128, 0.2]],
         "best_step": 32,
