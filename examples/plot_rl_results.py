@@ -21,6 +21,7 @@ import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from decimal import ROUND_HALF_UP, Decimal
 from pathlib import Path
 
 import numpy as np
@@ -68,12 +69,18 @@ def mean_and_error(values: Sequence[float]) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x)))
 
 
+def one_decimal(x: float) -> str:
+    """``x`` to one decimal, halves rounded up as tables do (``format`` rounds 67.25, a
+    mean of four whole percentages, to even: 67.2)."""
+    return str(Decimal(repr(float(x))).quantize(Decimal("0.1"), rounding=ROUND_HALF_UP))
+
+
 def format_mean(values: Sequence[float]) -> str:
     """``"83.0% ± 2.1"`` (one decimal); one seed: ``"83%"``."""
     if len(values) == 1:
         return f"{values[0]:g}%"
     mean, error = mean_and_error(values)
-    return f"{mean:.1f}% ± {error:.1f}"
+    return f"{one_decimal(mean)}% ± {one_decimal(error)}"
 
 
 def _seeds(text: str, where: str) -> tuple[float, ...]:

@@ -37,6 +37,9 @@ def test_summaries_are_the_mean_and_standard_error_over_seeds():
     assert plot_rl_results.format_mean(seeds) == "71.3% ± 2.8"
     assert plot_rl_results.format_mean([75.0, 66.0]) == "70.5% ± 4.5"
     assert plot_rl_results.format_mean([84.0]) == "84%"
+    # A mean of four seeds can end in an exact half: rounded up, not to even.
+    assert plot_rl_results.format_mean([63.0, 75.0, 46.0, 85.0]) == "67.3% ± 8.4"
+    assert plot_rl_results.format_mean([69.0, 38.0, 54.0, 70.0]) == "57.8% ± 7.5"
     line = plot_rl_results.ResultLine("T", "S", "none", (28.0, 0.0), (26.0, 0.0), 1, 100)
     assert line.summary() == "14.0% ± 14.0 (13.0% ± 13.0)"
     assert line.per_seed() == "28% (26%), 0% (0%)"
