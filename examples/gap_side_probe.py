@@ -53,7 +53,7 @@ FEATURE_GROUPS = {
     "joint angles (7)": PROPRIO_SLICES["qpos"],
     "EE pose (7)": slice(PROPRIO_SLICES["ee_pos"].start, PROPRIO_SLICES["ee_quat"].stop),
     "EE position (3)": PROPRIO_SLICES["ee_pos"],
-    # Position-only observations (common for EE-position control) still carry the lead.
+    # What an EE-position-only observation (common in RL benchmarks) leaves, with the lead.
     "EE position and the lead (6)": np.r_[PROPRIO_SLICES["ee_pos"], 25:28],
     "estimate relative to the EE (4)": slice(21, 25),
     "impedance target's lead (3)": slice(25, 28),
