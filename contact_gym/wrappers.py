@@ -21,6 +21,7 @@ it has been lifted off. :class:`ContactOffsets` expresses the points in the EE f
 a point on the held object keeps its coordinates however the arm moves.
 :class:`FrameStackKeys` stacks the last frames of chosen keys only (the vectors, not the
 heatmap). :class:`MaskProprio` zeroes parts of the proprioception (the joint velocities).
+:class:`PrivilegedState` adds the simulator's task state, for an asymmetric critic.
 """
 
 from __future__ import annotations
@@ -544,3 +545,49 @@ class MaskProprio(gym.ObservationWrapper):
         out = dict(observation)
         out["proprio"] = observation["proprio"] * self._mask  # same dtype: the mask is bool
         return out
+
+
+#: The observation key :class:`PrivilegedState` adds.
+PRIVILEGED_KEY = "privileged"
+
+
+class PrivilegedState(gym.ObservationWrapper):
+    """Add ``obs["privileged"]``: the task env's ``privileged_state()`` (float32, its
+    ``PRIVILEGED_FIELDS`` in order; e.g. on the book tasks the gap's true position from the
+    book, in m), what the simulator knows and a robot would not.
+
+    It is for an asymmetric actor-critic (:class:`policies.asymmetric.AsymmetricPolicy`),
+    whose critic reads it during training while the actor never does: a value function that
+    knows where the gap is judges the agent's actions more sharply than one that must guess
+    it, and the trained policy still runs on what a robot sees. Apply it last (after any
+    masking), so nothing but the critic's own input changes.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict):
+            raise TypeError("PrivilegedState needs a Dict observation")
+        if PRIVILEGED_KEY in space.spaces:
+            raise ValueError(f"the observation already has {PRIVILEGED_KEY!r}")
+        fields = getattr(env.unwrapped, "PRIVILEGED_FIELDS", ())
+        if not fields:
+            raise TypeError(
+                f"PrivilegedState: {type(env.unwrapped).__name__} has no privileged state "
+                "(a task env with PRIVILEGED_FIELDS and privileged_state())"
+            )
+        self.fields = tuple(fields)
+        self.observation_space = spaces.Dict(
+            {
+                **space.spaces,
+                PRIVILEGED_KEY: spaces.Box(-np.inf, np.inf, (len(self.fields),), np.float32),
+            }
+        )
+
+    def observation(self, observation: dict) -> dict:
+        state = np.asarray(self.env.unwrapped.privileged_state(), dtype=np.float32)
+        if state.shape != (len(self.fields),):
+            raise RuntimeError(
+                f"privileged_state() gave shape {state.shape}, expected ({len(self.fields)},)"
+            )
+        return {**observation, PRIVILEGED_KEY: state}

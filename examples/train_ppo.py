@@ -51,9 +51,11 @@ from contact_gym.wrappers import (
     FrameStackKeys,
     Im2ContactObservation,
     MaskProprio,
+    PrivilegedState,
 )
 from perception.predictor import PRETRAINED, Im2Contact
 from perception.train import write_json
+from policies.asymmetric import AsymmetricPolicy
 from policies.extractors import ContactFeaturesExtractor, set_bf16
 from policies.imitation import (
     CLONE_LEARNING_RATE,
@@ -123,6 +125,7 @@ AGENT_SETTINGS = (
     "env_config",
     "residual",
     "residual_blind_base",
+    "privileged_critic",
 )
 #: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
 SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
@@ -145,6 +148,7 @@ SWITCH_SETTINGS = {
     "contact_offsets": "without obs['contact_offsets']",
     "recurrent": "with a feed-forward policy",
     "residual_blind_base": "on a base that reads the contacts it is given",
+    "privileged_critic": "with a critic that sees only what the actor sees",
 }
 
 
@@ -166,6 +170,7 @@ def make_env(
     hide_joint_velocities: bool = False,
     env_config: dict[str, str] | None = None,
     pool_touch: bool = False,
+    privileged_critic: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -196,7 +201,10 @@ def make_env(
     of the task's :class:`~contact_gym.envs.EnvConfig` to change from the registered id's
     (``{"joint_velocity_noise_std": "0.05"}``), as ``task_config`` does. ``pool_touch``:
     the memory holds the latest touch pooled over its frames (``ContactMemory``'s
-    ``pool_touch``); needs ``contact_memory``.
+    ``pool_touch``); needs ``contact_memory``. ``privileged_critic``: add
+    ``obs["privileged"]``, the task's simulator state (:class:`~contact_gym.wrappers.
+    PrivilegedState`), for the critic of :class:`~policies.asymmetric.AsymmetricPolicy`
+    alone.
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -258,6 +266,8 @@ def make_env(
         env = ContactMemory(env, pool_touch=pool_touch)
     if hide_joint_velocities:
         env = MaskProprio(env, ("qvel",))
+    if privileged_critic:
+        env = PrivilegedState(env)
     if frame_stack > 1 and stack_vectors_only:
         maps = tuple(k for k in MAP_KEYS if k in env.observation_space.spaces)
         env = FrameStackKeys(env, frame_stack, exclude=maps)
@@ -301,6 +311,7 @@ def env_from_args(args):
         args.hide_joint_velocities,
         args.env_config,
         args.pool_touch,
+        args.privileged_critic,
     )
 
 
@@ -753,6 +764,8 @@ def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
     algorithm, policy = (
         (RecurrentPPO, "MultiInputLstmPolicy") if args.recurrent else (PPO, "MultiInputPolicy")
     )
+    if args.privileged_critic:
+        policy = AsymmetricPolicy
     model = algorithm(
         policy,
         venv,
@@ -953,6 +966,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="train an LSTM policy (sb3-contrib's RecurrentPPO, 128 units, actor and critic "
         "each their own) instead of the feed-forward one, so the agent can carry what it "
         "felt through the episode; with --eval-only, taken from the training",
+    )
+    parser.add_argument(
+        "--privileged-critic",
+        action="store_true",
+        help="an asymmetric actor-critic: the critic also reads obs['privileged'], the "
+        "task's simulator state (on the book tasks the gap's true place from the book, its "
+        "width, the slide and peak force so far), the actor never does, so the trained "
+        "policy acts on what a robot sees (policies.asymmetric.AsymmetricPolicy); with "
+        "--eval-only, taken from the training",
     )
     parser.add_argument(
         "--task-config",
@@ -1275,6 +1297,10 @@ def main(argv: list[str] | None = None) -> dict:
             f"--bc-episodes + --dagger-rounds x --dagger-episodes must be at most "
             f"{DEMO_SEEDS_PER_TRAINING_SEED} (the demonstration seeds of one training seed)"
         )
+    if args.privileged_critic and args.recurrent:
+        parser.error(
+            "--privileged-critic gives the feed-forward PPO its critic; not with --recurrent"
+        )
     if args.bc_episodes and args.recurrent:
         parser.error("--bc-episodes warm-starts the feed-forward policy; not with --recurrent")
     if args.init_from is not None and (args.bc_episodes or args.eval_only):
@@ -1425,6 +1451,7 @@ def main(argv: list[str] | None = None) -> dict:
         pool_touch=args.pool_touch,
         contact_offsets=args.contact_offsets,
         recurrent=args.recurrent,
+        privileged_critic=args.privileged_critic,
         task_config=args.task_config,
         env_config=args.env_config,
         residual=args.residual,

@@ -235,6 +235,25 @@ def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_cont
     assert "trained with contact_offsets=True" in capsys.readouterr().err
 
 
+def test_privileged_critic_is_recorded_kept_by_eval_only_and_only_the_critic_reads_it(
+    tmp_path, capsys
+):
+    out = ["--out", str(tmp_path)]
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--privileged-critic", "--recurrent", *base, "--out", str(tmp_path / "x")])
+    assert "not with --recurrent" in capsys.readouterr().err
+    trained = train_ppo.main(["--privileged-critic", "--contact", "none", *base, *out])
+    assert trained["privileged_critic"] is True
+    policy = PPO.load(tmp_path / "model.zip", device="cpu").policy
+    assert type(policy).__name__ == "AsymmetricPolicy"
+    assert "privileged" in policy.vf_features_extractor.vec_keys
+    assert "privileged" not in policy.pi_features_extractor.vec_keys
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["privileged_critic"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+
+
 def test_eval_only_refuses_each_switch_the_agent_was_trained_without(tmp_path):
     parser = train_ppo.build_parser()
     for key, trained_as in train_ppo.SWITCH_SETTINGS.items():

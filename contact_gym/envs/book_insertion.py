@@ -466,6 +466,24 @@ class BookInsertionEnv(FrameTaskEnv):
         on_row = np.char.startswith(contacts.partner.astype(str), ROW_BOOK_PREFIX)
         return bool(np.any(on_row & (contacts.pos_world[:, 2] >= low)))
 
+    PRIVILEGED_FIELDS = (
+        "goal_dx",  # the goal point minus the book bottom's centre, world frame, m
+        "goal_dy",
+        "goal_dz",
+        "gap_width",  # m
+        "book_tilt",  # rad
+        "slide",  # m slid on the row's top so far
+        "peak_force",  # N, the largest total contact force so far
+    )
+
+    def privileged_state(self) -> np.ndarray:
+        """Where the gap is from the book, how wide, and the episode's slide and peak force
+        (``PRIVILEGED_FIELDS``; units there)."""
+        bottom, tilt = self.book_bottom()
+        return np.array(
+            [*(self.goal_point() - bottom), self.gap_width, tilt, self.slide, self.peak_force]
+        )
+
     def _task_reward(self, info: dict) -> tuple[float, bool]:
         cfg = self.task_cfg
         bottom, tilt = self.book_bottom()

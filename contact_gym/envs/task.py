@@ -71,3 +71,13 @@ class FrameTaskEnv(ContactPandaEnv):
         )
         lim = min(max_frame_displacement, self.cfg.max_tick_displacement * self.ticks_per_frame)
         self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
+
+    #: Names of :meth:`privileged_state`'s entries, in order (a task env sets its own).
+    PRIVILEGED_FIELDS: tuple[str, ...] = ()
+
+    def privileged_state(self) -> np.ndarray:
+        """What the simulator knows of the task and the agent does not see (float64,
+        ``PRIVILEGED_FIELDS`` in order): for an asymmetric critic
+        (:class:`contact_gym.wrappers.PrivilegedState`), never for a policy that must run
+        on a robot."""
+        raise NotImplementedError(f"{type(self).__name__} defines no privileged state")

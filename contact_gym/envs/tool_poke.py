@@ -272,6 +272,29 @@ class ToolPokeEnv(FrameTaskEnv):
         n = np.linalg.norm(radial)
         return centre + (self.task_cfg.tool_radius * radial / n if n > 1e-9 else 0.0)
 
+    PRIVILEGED_FIELDS = (
+        "mark_dx",  # the mark minus the stick's tip, world frame, m
+        "mark_dy",
+        "tip_z",  # the tip's world z (the table top is at 0), m
+        "tool_length",  # m
+        "tool_tilt",  # rad, the stick's tilt in the hand
+        "tool_tilt_azimuth",  # rad
+        "frames_held",  # consecutive frames pressing on the mark so far
+    )
+
+    def privileged_state(self) -> np.ndarray:
+        """Where the mark is from the stick's tip and how the stick sits in the hand
+        (``PRIVILEGED_FIELDS``; units there)."""
+        tip = self.tool_tip()
+        held = 0
+        for pressing, _ in reversed(self._held):
+            if not pressing:
+                break
+            held += 1
+        return np.array(
+            [*(self.mark - tip[:2]), tip[2], self.tool_length, self.tilt, self.tilt_azimuth, held]
+        )
+
     def _task_reward(self, info: dict) -> tuple[float, bool]:
         cfg = self.task_cfg
         tip = self.tool_tip()

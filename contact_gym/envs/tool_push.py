@@ -300,6 +300,20 @@ class ToolPushEnv(FrameTaskEnv):
         axis = self.data.geom_xmat[g].reshape(3, 3)[:, 2]
         return self.data.geom_xpos[g] + axis * self.task_cfg.tool_size[2] / 2.0
 
+    PRIVILEGED_FIELDS = (
+        "goal_dx",  # the goal minus the object's centre, world frame, m
+        "goal_dy",
+        "object_dx",  # the object's centre minus the tool's tip, world frame, m
+        "object_dy",
+        "object_dz",
+    )
+
+    def privileged_state(self) -> np.ndarray:
+        """Where the goal is from the object and the object from the tool's tip
+        (``PRIVILEGED_FIELDS``; units there)."""
+        obj = self.object_pos()
+        return np.array([*(self.goal - obj[:2]), *(obj - self.tool_tip())])
+
     def _task_reward(self, info: dict) -> tuple[float, bool]:
         cfg = self.task_cfg
         obj = self.object_pos()
