@@ -559,8 +559,9 @@ class PrivilegedState(gym.ObservationWrapper):
     It is for an asymmetric actor-critic (:class:`policies.asymmetric.AsymmetricPolicy`),
     whose critic reads it during training while the actor never does: a value function that
     knows where the gap is judges the agent's actions more sharply than one that must guess
-    it, and the trained policy still runs on what a robot sees. Apply it last (after any
-    masking), so nothing but the critic's own input changes.
+    it, and the trained policy still runs on what a robot sees. Apply it after any masking
+    (a frame stack on top stacks it as it stacks the rest), so nothing but the critic's own
+    input changes.
     """
 
     def __init__(self, env: gym.Env):

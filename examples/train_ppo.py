@@ -972,7 +972,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="an asymmetric actor-critic: the critic also reads obs['privileged'], the "
         "task's simulator state (on the book tasks the gap's true place from the book, its "
-        "width, the slide and peak force so far), the actor never does, so the trained "
+        "width, the book's tilt, the slide and peak force so far), the actor never does, so the trained "
         "policy acts on what a robot sees (policies.asymmetric.AsymmetricPolicy); with "
         "--eval-only, taken from the training",
     )
