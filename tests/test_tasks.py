@@ -316,6 +316,44 @@ def test_book_max_slide_fails_a_sweep_on_the_row():
             BookInsertionConfig(**bad)
 
 
+def test_book_landing_speed_weight_charges_a_fast_set_down():
+    """``landing_speed_weight``: a frame that sets the book down on the row (or drops it just
+    above the top) faster than ``landing_speed`` is charged the weight per m/s of excess;
+    the same descent high above the row, or a slow one, is not."""
+    weight, free = 20.0, 0.1
+    cfg = BookInsertionConfig(landing_speed_weight=weight, landing_speed=free)
+    hang = cfg.book_size[2]
+    runs = {}
+    for w in (0.0, weight):
+        env = BookInsertionEnv(
+            **SMALL, task_config=dataclasses.replace(cfg, landing_speed_weight=w)
+        )
+        _, info = env.reset(seed=5)
+        x, top = cfg.shelf_x, info["row_top"]
+        side_y = info["gap_y"] + info["gap_width"] / 2 + 0.05  # over a neighbour
+        _drive(env, np.array([x, side_y, top + 0.12 + hang]))
+        frames = []
+        for _ in range(10):  # 2 cm a frame from 12 cm above the top onto it
+            before = info["book_bottom"][2]
+            _, reward, *_, info = env.step(np.array([0.0, 0.0, -0.02], np.float32))
+            frames.append((reward, before, info["book_bottom"][2], info["row_top"]))
+        runs[w] = frames
+        env.close()
+    charged = 0
+    for (free_r, before, after, top), (paid_r, *_) in zip(runs[0.0], runs[weight], strict=True):
+        speed = max(0.0, before - after) * 10.0  # 10 Hz frames
+        in_band = -cfg.on_top_band <= after - top <= cfg.landing_band
+        expected = weight * max(0.0, speed - free) if in_band else 0.0
+        assert free_r - paid_r == pytest.approx(expected, abs=1e-6)
+        charged += expected > 0
+        if after - top > cfg.landing_band:
+            assert paid_r == free_r  # high above the row: free at any speed
+    assert charged >= 1  # the landing frame was fast enough to pay
+    for bad in ({"landing_speed_weight": -1.0}, {"landing_speed": -0.1}, {"landing_band": -0.01}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            BookInsertionConfig(**bad)
+
+
 def _slide_on_row(env, info: dict, frames: int) -> list[tuple[float, dict]]:
     """Set the book on the row 5 cm beside the gap, then slide it along the row's top by
     5 mm a frame for ``frames`` frames; (reward, info) of each sliding frame."""

@@ -29,12 +29,14 @@ The dense reward is
 
 ``- dist_weight * |bottom - goal| - depth_weight * (1 - min(depth / insert_depth, 1))
 - force_weight * max(0, F - force_threshold) - limit_penalty * [F > peak_force_limit]
-- slide_weight * s + success_bonus * success``
+- slide_weight * s - landing_speed_weight * max(0, v - landing_speed) + success_bonus * success``
 
 with ``goal`` the bottom's target point (gap centre, ``insert_depth`` below the top) and
 ``F`` the summed normal force of the held book's contacts (the limit term only with a
 ``peak_force_limit``) and ``s`` how far the book's bottom slid on the row's top in the
-frame (``info["slide"]`` sums it over the episode; see ``max_slide``). Every term but the bonus is at
+frame (``info["slide"]`` sums it over the episode; see ``max_slide``) and ``v`` the bottom's
+downward speed in a frame that ends just above the row's top or on it (``landing_band``;
+0 elsewhere). Every term but the bonus is at
 most 0, so no step is worth more than finishing. ``info["failed"]`` tells that the episode
 can no longer succeed (a limit crossed); with ``forfeit_depth`` the depth term then pays as
 if the book were out of the gap, with ``fail_reward`` every frame pays that constant
@@ -159,6 +161,20 @@ class BookInsertionConfig:
     on_top_band:
         Height band below the row's top in which the book counts as resting on the row
         (``max_slide``), m.
+    landing_speed_weight:
+        Reward subtracted per m/s of the held book's downward speed above ``landing_speed``
+        in frames that end with the book's bottom at most ``landing_band`` above the row's
+        top and at most ``on_top_band`` below it, outside the gap (a landing on the row, or
+        a descent just above it), 1/(m/s). The speed is the bottom's drop over the frame
+        divided by the frame's duration. 0: no charge. Setting the book down fast drives
+        the first touch's force past ``peak_force_limit`` before any contact can show where
+        it lands (Gentle: 2 cm a frame often gives 50-65 N at the touch, 1 cm a frame
+        10-23 N), and nothing else in the reward tells that speed from a safe one until the
+        limit is crossed.
+    landing_speed:
+        Downward speed of the book's bottom up to which a landing is free, m/s.
+    landing_band:
+        Height above the row's top below which the descent speed is charged, m.
     forfeit_depth:
         Once the episode can no longer succeed (``info["failed"]``: the peak force above
         ``peak_force_limit`` or the slide above ``max_slide``), the depth term pays its
@@ -205,6 +221,9 @@ class BookInsertionConfig:
     max_slide: float | None = None
     slide_weight: float = 0.0
     on_top_band: float = 0.005
+    landing_speed_weight: float = 0.0
+    landing_speed: float = 0.1
+    landing_band: float = 0.03
     forfeit_depth: bool = False
     fail_reward: float | None = None
     dist_weight: float = 10.0
@@ -244,6 +263,9 @@ class BookInsertionConfig:
             raise ValueError("BookInsertionConfig.slide_weight must be at least 0")
         if self.on_top_band <= 0:
             raise ValueError("BookInsertionConfig.on_top_band must be positive")
+        for name in ("landing_speed_weight", "landing_speed", "landing_band"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"BookInsertionConfig.{name} must be at least 0")
 
 
 @dataclass
@@ -494,6 +516,15 @@ class BookInsertionEnv(FrameTaskEnv):
         slid = 0.0
         if self._last_bottom is not None and self.resting_on_row(contacts, bottom):
             slid = float(np.linalg.norm(bottom[:2] - self._last_bottom[:2]))
+        landing_excess = 0.0
+        height = bottom[2] - self.row_top
+        if (
+            self._last_bottom is not None
+            and -cfg.on_top_band <= height <= cfg.landing_band
+            and depth == 0.0
+        ):
+            speed = max(0.0, self._last_bottom[2] - bottom[2]) * self.cfg.frame_hz
+            landing_excess = max(0.0, speed - cfg.landing_speed)
         self._last_bottom = bottom.copy()
         self.slide += slid
         failed = bool(
@@ -515,6 +546,7 @@ class BookInsertionEnv(FrameTaskEnv):
             - cfg.force_weight * max(0.0, force - cfg.force_threshold)
             - cfg.limit_penalty * float(over_limit)
             - cfg.slide_weight * slid
+            - cfg.landing_speed_weight * landing_excess
             + cfg.success_bonus * float(success)
         )
         if failed and cfg.fail_reward is not None:
