@@ -166,10 +166,11 @@ class BookInsertionConfig:
         in frames that end with the book's bottom at most ``landing_band`` above the row's
         top and at most ``on_top_band`` below it, outside the gap (a landing on the row, or
         a descent just above it), 1/(m/s). The speed is the bottom's drop over the frame
-        divided by the frame's duration. 0: no charge. Setting the book down fast drives
-        the first touch's force past ``peak_force_limit`` before any contact can show where
-        it lands (Gentle: 2 cm a frame often gives 50-65 N at the touch, 1 cm a frame
-        10-23 N), and nothing else in the reward tells that speed from a safe one until the
+        divided by the frame's duration. 0: no charge. Setting the book down fast can drive
+        the force past ``peak_force_limit`` before any contact shows where it lands (Gentle,
+        a constant descent onto a row book kept up after the touch: at 2 cm a frame 18-65 N
+        in the first touching frame and 50-65 N at the peak, at 1 cm a frame 9-23 N and
+        25-27 N), and nothing else in the reward tells that speed from a safe one until the
         limit is crossed.
     landing_speed:
         Downward speed of the book's bottom up to which a landing is free, m/s.
