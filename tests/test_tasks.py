@@ -338,10 +338,11 @@ def test_book_landing_speed_weight_charges_a_fast_set_down():
             _, reward, *_, info = env.step(np.array([0.0, 0.0, -0.02], np.float32))
             frames.append((reward, before, info["book_bottom"][2], info["row_top"]))
         runs[w] = frames
+        frame_hz = env.cfg.frame_hz
         env.close()
     charged = 0
     for (free_r, before, after, top), (paid_r, *_) in zip(runs[0.0], runs[weight], strict=True):
-        speed = max(0.0, before - after) * 10.0  # 10 Hz frames
+        speed = max(0.0, before - after) * frame_hz
         in_band = -cfg.on_top_band <= after - top <= cfg.landing_band
         expected = weight * max(0.0, speed - free) if in_band else 0.0
         assert free_r - paid_r == pytest.approx(expected, abs=1e-6)
