@@ -126,6 +126,7 @@ AGENT_SETTINGS = (
     "residual",
     "residual_blind_base",
     "privileged_critic",
+    "separate_critic",
 )
 #: The part of ``AGENT_SETTINGS`` that ``--eval-only`` may set itself (another source).
 SOURCE_SETTINGS = ("task", "contact", "model_map", "model_weights")
@@ -149,6 +150,7 @@ SWITCH_SETTINGS = {
     "recurrent": "with a feed-forward policy",
     "residual_blind_base": "on a base that reads the contacts it is given",
     "privileged_critic": "with a critic that sees only what the actor sees",
+    "separate_critic": "with one features extractor shared by the actor and the critic",
 }
 
 
@@ -761,6 +763,9 @@ def new_agent(venv, args, out: Path) -> tuple[PPO | RecurrentPPO, VecNormalize]:
     }
     if args.recurrent:
         policy_kwargs["lstm_hidden_size"] = 128
+    if args.separate_critic:
+        # The control for --privileged-critic: its networks without its privileged input.
+        policy_kwargs["share_features_extractor"] = False
     algorithm, policy = (
         (RecurrentPPO, "MultiInputLstmPolicy") if args.recurrent else (PPO, "MultiInputPolicy")
     )
@@ -975,6 +980,14 @@ def build_parser() -> argparse.ArgumentParser:
         "width, the book's tilt, the slide and peak force so far), the actor never does, so the trained "
         "policy acts on what a robot sees (policies.asymmetric.AsymmetricPolicy); with "
         "--eval-only, taken from the training",
+    )
+    parser.add_argument(
+        "--separate-critic",
+        action="store_true",
+        help="give the critic its own features extractor (SB3's share_features_extractor="
+        "False), reading what the actor reads: --privileged-critic's networks without its "
+        "privileged input, the control that tells which of the two made its difference; "
+        "with --eval-only, taken from the training",
     )
     parser.add_argument(
         "--task-config",
@@ -1297,6 +1310,11 @@ def main(argv: list[str] | None = None) -> dict:
             f"--bc-episodes + --dagger-rounds x --dagger-episodes must be at most "
             f"{DEMO_SEEDS_PER_TRAINING_SEED} (the demonstration seeds of one training seed)"
         )
+    if args.separate_critic and args.privileged_critic:
+        parser.error(
+            "--privileged-critic already gives the critic its own features extractor; "
+            "--separate-critic is its control, without the privileged state"
+        )
     if args.privileged_critic and args.recurrent:
         parser.error(
             "--privileged-critic gives the feed-forward PPO its critic; not with --recurrent"
@@ -1452,6 +1470,7 @@ def main(argv: list[str] | None = None) -> dict:
         contact_offsets=args.contact_offsets,
         recurrent=args.recurrent,
         privileged_critic=args.privileged_critic,
+        separate_critic=args.separate_critic,
         task_config=args.task_config,
         env_config=args.env_config,
         residual=args.residual,

@@ -254,6 +254,27 @@ def test_privileged_critic_is_recorded_kept_by_eval_only_and_only_the_critic_rea
     assert again["successes_mean_action"] == trained["successes_mean_action"]
 
 
+def test_separate_critic_has_its_own_extractor_on_the_actors_inputs_and_is_kept(tmp_path, capsys):
+    out = ["--out", str(tmp_path)]
+    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    with pytest.raises(SystemExit):
+        train_ppo.main(
+            ["--separate-critic", "--privileged-critic", *base, "--out", str(tmp_path / "x")]
+        )
+    assert "already gives the critic its own" in capsys.readouterr().err
+    trained = train_ppo.main(["--separate-critic", "--contact", "none", *base, *out])
+    assert trained["separate_critic"] is True and trained["privileged_critic"] is False
+    policy = PPO.load(tmp_path / "model.zip", device="cpu").policy
+    assert type(policy).__name__ == "MultiInputActorCriticPolicy"
+    assert policy.share_features_extractor is False
+    actor, critic = policy.pi_features_extractor, policy.vf_features_extractor
+    assert actor is not critic and actor.vec_keys == critic.vec_keys
+    assert not {id(p) for p in actor.parameters()} & {id(p) for p in critic.parameters()}
+    again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
+    assert again["separate_critic"] is True
+    assert again["successes_mean_action"] == trained["successes_mean_action"]
+
+
 def test_eval_only_refuses_each_switch_the_agent_was_trained_without(tmp_path):
     parser = train_ppo.build_parser()
     for key, trained_as in train_ppo.SWITCH_SETTINGS.items():
