@@ -275,6 +275,18 @@ def test_separate_critic_has_its_own_extractor_on_the_actors_inputs_and_is_kept(
     assert again["successes_mean_action"] == trained["successes_mean_action"]
 
 
+def test_separate_critic_gives_the_recurrent_policy_its_own_extractor_too(tmp_path):
+    args = train_ppo.build_parser().parse_args(["--separate-critic", "--recurrent"])
+    venv = DummyVecEnv([lambda: train_ppo.make_env("BookInsertion-v0", "none", (120, 160))])
+    model, venv = train_ppo.new_agent(venv, args, tmp_path)
+    policy = model.policy
+    assert type(policy).__name__ == "RecurrentMultiInputActorCriticPolicy"
+    actor, critic = policy.pi_features_extractor, policy.vf_features_extractor
+    assert actor is not critic and actor.vec_keys == critic.vec_keys
+    assert not {id(p) for p in actor.parameters()} & {id(p) for p in critic.parameters()}
+    venv.close()
+
+
 def test_eval_only_refuses_each_switch_the_agent_was_trained_without(tmp_path):
     parser = train_ppo.build_parser()
     for key, trained_as in train_ppo.SWITCH_SETTINGS.items():
