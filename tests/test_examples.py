@@ -254,6 +254,13 @@ def test_privileged_critic_is_recorded_kept_by_eval_only_and_only_the_critic_rea
     assert again["successes_mean_action"] == trained["successes_mean_action"]
 
 
+def assert_extractors_are_separate(policy) -> None:
+    """The actor's and the critic's features extractors: two networks on the same keys."""
+    actor, critic = policy.pi_features_extractor, policy.vf_features_extractor
+    assert actor is not critic and actor.vec_keys == critic.vec_keys
+    assert not {id(p) for p in actor.parameters()} & {id(p) for p in critic.parameters()}
+
+
 def test_separate_critic_has_its_own_extractor_on_the_actors_inputs_and_is_kept(tmp_path, capsys):
     out = ["--out", str(tmp_path)]
     base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
@@ -267,9 +274,7 @@ def test_separate_critic_has_its_own_extractor_on_the_actors_inputs_and_is_kept(
     policy = PPO.load(tmp_path / "model.zip", device="cpu").policy
     assert type(policy).__name__ == "MultiInputActorCriticPolicy"
     assert policy.share_features_extractor is False
-    actor, critic = policy.pi_features_extractor, policy.vf_features_extractor
-    assert actor is not critic and actor.vec_keys == critic.vec_keys
-    assert not {id(p) for p in actor.parameters()} & {id(p) for p in critic.parameters()}
+    assert_extractors_are_separate(policy)
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
     assert again["separate_critic"] is True
     assert again["successes_mean_action"] == trained["successes_mean_action"]
@@ -281,9 +286,7 @@ def test_separate_critic_gives_the_recurrent_policy_its_own_extractor_too(tmp_pa
     model, venv = train_ppo.new_agent(venv, args, tmp_path)
     policy = model.policy
     assert type(policy).__name__ == "RecurrentMultiInputActorCriticPolicy"
-    actor, critic = policy.pi_features_extractor, policy.vf_features_extractor
-    assert actor is not critic and actor.vec_keys == critic.vec_keys
-    assert not {id(p) for p in actor.parameters()} & {id(p) for p in critic.parameters()}
+    assert_extractors_are_separate(policy)
     venv.close()
 
 
