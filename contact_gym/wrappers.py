@@ -22,6 +22,7 @@ a point on the held object keeps its coordinates however the arm moves.
 :class:`FrameStackKeys` stacks the last frames of chosen keys only (the vectors, not the
 heatmap). :class:`MaskProprio` zeroes parts of the proprioception (the joint velocities).
 :class:`PrivilegedState` adds the simulator's task state, for an asymmetric critic.
+:class:`BlindContacts` shows an agent no contact at every frame (a test-time ablation).
 """
 
 from __future__ import annotations
@@ -544,6 +545,40 @@ class MaskProprio(gym.ObservationWrapper):
     def observation(self, observation: dict) -> dict:
         out = dict(observation)
         out["proprio"] = observation["proprio"] * self._mask  # same dtype: the mask is bool
+        return out
+
+
+#: The keys :class:`Im2ContactObservation` adds, which :class:`BlindContacts` blanks.
+CONTACT_KEYS = ("contact_heatmap", "contact_points")
+
+
+class BlindContacts(gym.ObservationWrapper):
+    """Show the agent no contact at any frame: ``contact_heatmap`` and ``contact_points``
+    are all zeros, the values :class:`Im2ContactObservation` gives at a frame without
+    contact.
+
+    A test-time ablation: evaluated blind, an agent trained with contact observations shows
+    how much of its success it owes to them (an agent that ignores them does as well blind).
+    Wrap :class:`Im2ContactObservation` directly, below :class:`ContactMemory` and
+    :class:`ContactOffsets`, so that what those derive from the points is blank too. The
+    spaces stay, and ``info`` (the ground truth, the online metrics) is untouched.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        keys = space.spaces if isinstance(space, spaces.Dict) else {}
+        missing = [k for k in CONTACT_KEYS if k not in keys]
+        if missing:
+            raise TypeError(
+                f"BlindContacts blanks {list(CONTACT_KEYS)}, and the observation lacks "
+                f"{missing}: wrap an Im2ContactObservation"
+            )
+        self._blank = {k: np.zeros(space[k].shape, space[k].dtype) for k in CONTACT_KEYS}
+
+    def observation(self, observation: dict) -> dict:
+        out = dict(observation)
+        out.update({k: v.copy() for k, v in self._blank.items()})
         return out
 
 

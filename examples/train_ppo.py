@@ -46,6 +46,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.config_overrides import override_values, parse_overrides, with_overrides
 from contact_gym.wrappers import (
+    BlindContacts,
     ContactMemory,
     ContactOffsets,
     FrameStackKeys,
@@ -173,6 +174,7 @@ def make_env(
     env_config: dict[str, str] | None = None,
     pool_touch: bool = False,
     privileged_critic: bool = False,
+    blind_contacts: bool = False,
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -206,7 +208,10 @@ def make_env(
     ``pool_touch``); needs ``contact_memory``. ``privileged_critic``: add
     ``obs["privileged"]``, the task's simulator state (:class:`~contact_gym.wrappers.
     PrivilegedState`), for the critic of :class:`~policies.asymmetric.AsymmetricPolicy`
-    alone.
+    alone. ``blind_contacts``: the contact observations are kept but show no contact at
+    any frame (:class:`~contact_gym.wrappers.BlindContacts`), a test-time ablation; needs
+    contact observations and an agent acting alone (a residual's base would still read
+    them).
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -220,6 +225,13 @@ def make_env(
         raise ValueError("contact_memory needs contact observations: contact='none' has none")
     if contact_offsets and contact == "none":
         raise ValueError("contact_offsets needs contact observations: contact='none' has none")
+    if blind_contacts and contact == "none":
+        raise ValueError("blind_contacts blanks contact observations: contact='none' has none")
+    if blind_contacts and residual is not None:
+        raise ValueError(
+            "blind_contacts blanks the agent's contacts, and the residual's baseline would "
+            "still read them: evaluate an agent that acts alone"
+        )
     keys = ("proprio", "ee_pixel", "target_offset") if observe_target else ("proprio", "ee_pixel")
     kwargs = {"obs_keys": keys}
     if image_size is not None:
@@ -247,6 +259,9 @@ def make_env(
         )
     elif contact == "ground_truth":
         env = Im2ContactObservation(env, source="ground_truth", **crop)
+    if blind_contacts:
+        # Directly above the source, so that the memory and offsets derive from blanks too.
+        env = BlindContacts(env)
     if contact_offsets:
         env = ContactOffsets(env)
     if residual is not None:
@@ -314,6 +329,7 @@ def env_from_args(args):
         args.env_config,
         args.pool_touch,
         args.privileged_critic,
+        getattr(args, "blind_contacts", False),
     )
 
 
@@ -398,6 +414,8 @@ def evaluate(
 def _shown(env: gym.Env) -> np.ndarray | None:
     """The full-frame contact map the agent was given this frame, if any."""
     while isinstance(env, gym.Wrapper):
+        if isinstance(env, BlindContacts):
+            return None  # the agent was shown no contact
         if isinstance(env, Im2ContactObservation):
             if env.source == "ground_truth":
                 return env._info.get("contact_heatmap")
@@ -585,8 +603,20 @@ def evaluate_saved(args, out: Path) -> dict:
     )
     trained_env = dict(trained.get("env_config") or {})
     sensors = {k: args.env_config[k] for k in changed_fields(trained_env, args.env_config)}
-    if source != trained_source or sensors:
+    if args.blind_contacts and trained_contact == "none":
+        raise ValueError(
+            f"--blind-contacts: the agent in {out} was trained with --contact none; it has no "
+            "contact observations to blank"
+        )
+    if args.blind_contacts and args.residual is not None:
+        raise ValueError(
+            f"--blind-contacts: the agent in {out} corrects a scripted baseline (--residual "
+            f"{args.residual}), which would still read the contacts; it blanks an agent's "
+            "contacts only where the agent acts alone"
+        )
+    if source != trained_source or sensors or args.blind_contacts:
         tags = [k + "-" + re.sub(r"[^\w.+-]", "", v) for k, v in sorted(sensors.items())]
+        tags += ["blind"] if args.blind_contacts else []
         path = out / f"eval_{'_'.join([source, *tags])}.json"
     algorithm = RecurrentPPO if args.recurrent else PPO
     model = algorithm.load(out / "model.zip", device="cpu")
@@ -636,12 +666,15 @@ def evaluate_saved(args, out: Path) -> dict:
     )
     if source != trained_source:
         result["trained_contact"] = trained_source
+    if args.blind_contacts:
+        result["blind_contacts"] = True
     if sensors:
         result.update(env_config=args.env_config, trained_env_config=trained_env)
     write_json(path, result)
     trained_sensors = trained_env or "the registered ones"
     print(
-        f"{args.task} contact={source} (trained with {trained_source})"
+        f"{args.task} contact={source}{' blinded' if args.blind_contacts else ''} (trained "
+        f"with {trained_source})"
         + (f", sensors {sensors} (trained with {trained_sensors})" if sensors else "")
         + ": success "
         f"{result['success_rate']:.0%} (mean action: {result['success_rate_mean_action']:.0%}) "
@@ -1207,6 +1240,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
+        "--blind-contacts",
+        action="store_true",
+        help="with --eval-only: show the agent no contact at any frame (its contact heatmap "
+        "and points all zeros, what it sees when nothing touches; contact_gym.wrappers."
+        "BlindContacts), a test-time ablation of how much its success owes to its contact "
+        "observations; writes eval_<source>_blind.json. Needs an agent trained with "
+        "contacts, acting alone",
+    )
+    parser.add_argument(
         "--eval-only",
         action="store_true",
         help="skip training: evaluate the agent saved in --out; options left out are the "
@@ -1339,6 +1381,11 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.bc_episodes and args.eval_only:
         parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
+    if args.blind_contacts and not args.eval_only:
+        parser.error(
+            "--blind-contacts blanks a trained agent's contacts at test time: it needs "
+            "--eval-only (an agent trained blind is --contact none)"
+        )
     if args.timesteps < 0 or (args.timesteps == 0 and not args.bc_episodes):
         parser.error("--timesteps must be positive (0 only with --bc-episodes: the clone alone)")
     for flag in ("contact_memory", "contact_offsets"):

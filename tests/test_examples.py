@@ -16,6 +16,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from contact_gym.wrappers import BlindContacts
 from policies import extractors
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
@@ -776,6 +777,59 @@ def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_pat
         train_ppo.main(["--eval-only", "--task", "ToolPoke-v0", "--no-video", *out])
     with pytest.raises(ValueError, match="--model-weights needs --contact model"):
         train_ppo.main(["--eval-only", "--model-weights", str(weights), "--no-video", *out])
+
+
+def test_eval_only_blind_contacts_blanks_them_and_keeps_the_training_result(
+    tmp_path, monkeypatch, capsys
+):
+    """``--blind-contacts`` evaluates the saved agent on the same seeds with its contact
+    heatmap and points blank at every frame, stored apart; it needs --eval-only and an agent
+    that has contact observations."""
+    out = ["--out", str(tmp_path / "gt")]
+    tiny = ["--task", "ToolPoke-v0", "--timesteps", "64", "--n-envs", "1", "--eval-episodes"]
+    train_ppo.main([*tiny, "1", "--no-video", *out])
+    trained = json.loads((tmp_path / "gt" / "eval.json").read_text())
+    touched, shown = [], []  # per frame: the source's heatmap, the policy's input
+    observe = BlindContacts.observation
+
+    def counted(self, observation):
+        touched.append(observation["contact_heatmap"].any())
+        return observe(self, observation)
+
+    predict = PPO.predict
+
+    def seen(self, observation, *args, **kwargs):
+        shown.append(np.asarray(observation["contact_heatmap"]).any())
+        action, state = predict(self, observation, *args, **kwargs)
+        # Straight down, so that the stick presses the table and there is a touch to blank.
+        return np.tile(np.array([0.0, 0.0, -1.0], np.float32), (len(action), 1)), state
+
+    monkeypatch.setattr(BlindContacts, "observation", counted)
+    monkeypatch.setattr(PPO, "predict", seen)
+    blind = train_ppo.main(["--eval-only", "--blind-contacts", "--eval-episodes", "1", *out])
+    monkeypatch.undo()
+    assert "contact=ground_truth blinded (trained with ground_truth)" in capsys.readouterr().out
+    saved = json.loads((tmp_path / "gt" / "eval_ground_truth_blind.json").read_text())
+    assert saved["blind_contacts"] is True and saved["success_rate"] == blind["success_rate"]
+    assert saved["seeds"] == trained["seeds"] and saved["timesteps"] == 64
+    assert (tmp_path / "gt" / "eval_ground_truth_blind.mp4").stat().st_size > 0
+    assert json.loads((tmp_path / "gt" / "eval.json").read_text()) == trained
+    # Every frame of both evaluations (stochastic, mean action) went through the blanking
+    # (each reset's too) and the policy saw no contact, though the stick pressed the table.
+    assert len(touched) > len(shown) >= 2 and not any(shown)
+    assert any(touched), "the stick never touched the table: nothing was blanked"
+    with pytest.raises(SystemExit):
+        train_ppo.main([*tiny, "1", "--blind-contacts", "--no-video", *out])
+    assert "--blind-contacts blanks a trained agent's contacts" in capsys.readouterr().err
+    none = ["--out", str(tmp_path / "none")]
+    train_ppo.main([*tiny, "1", "--contact", "none", "--no-video", *none])
+    with pytest.raises(ValueError, match="--blind-contacts: .* trained with --contact none"):
+        train_ppo.main(["--eval-only", "--blind-contacts", "--no-video", *none])
+    assert not (tmp_path / "none" / "eval_none_blind.json").exists()
+    with pytest.raises(ValueError, match="residual's baseline would still read them"):
+        train_ppo.make_env("ToolPoke-v0", "ground_truth", None, residual=0.2, blind_contacts=True)
+    with pytest.raises(ValueError, match="contact='none' has none"):
+        train_ppo.make_env("ToolPoke-v0", "none", None, blind_contacts=True)
 
 
 def test_eval_only_evaluates_as_trained_by_default(tmp_path):

@@ -14,6 +14,8 @@ from contact_gym.envs import ContactPandaEnv, EnvConfig
 from contact_gym.envs.book_insertion import BookInsertionEnv
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from contact_gym.wrappers import (
+    CONTACT_KEYS,
+    BlindContacts,
     ContactMemory,
     ContactOffsets,
     FrameStackKeys,
@@ -459,3 +461,33 @@ def test_model_map_peaks_has_ground_truths_scale():
         _wrapped(source="model", predictor=fake, model_map="logits")
     for env in (raw, peaks, quiet):
         env.close()
+
+
+def test_blind_contacts_shows_no_contact_while_the_stick_presses():
+    """Pressing a held stick on the table, the plain wrapper sees the touch and the blind one
+    shows the no-contact zeros; the other keys, the spaces and the ground truth in ``info``
+    are the plain env's, and a ContactMemory above it remembers nothing."""
+    from contact_gym.envs.tool_poke import ToolPokeEnv
+
+    blind = ContactMemory(BlindContacts(Im2ContactObservation(ToolPokeEnv(**SMALL))))
+    plain = Im2ContactObservation(ToolPokeEnv(**SMALL))
+    check_env(blind, skip_render_check=True)
+    assert blind.observation_space == ContactMemory(plain).observation_space
+    obs, _ = blind.reset(seed=3)
+    ref, _ = plain.reset(seed=3)
+    touched = 0
+    for _ in range(12):
+        for key in CONTACT_KEYS + ("contact_memory",):
+            assert not obs[key].any(), key
+        for key in ("proprio", "ee_pixel", "task"):
+            np.testing.assert_array_equal(obs[key], ref[key])
+        touched += int(ref["contact_points"][:, 2].any() and ref["contact_heatmap"].any())
+        down = np.array([0.0, 0.0, -0.02], np.float32)
+        obs, _, _, _, info = blind.step(down)
+        ref, _, _, _, ref_info = plain.step(down)
+        assert len(info["contacts"]) == len(ref_info["contacts"])
+    assert touched >= 3, "the stick never touched the table: nothing was blanked"
+    with pytest.raises(TypeError, match="lacks \\['contact_heatmap', 'contact_points'\\]"):
+        BlindContacts(ToolPokeEnv(**SMALL))
+    blind.close()
+    plain.close()
