@@ -555,7 +555,8 @@ CONTACT_KEYS = ("contact_heatmap", "contact_points")
 class BlindContacts(gym.ObservationWrapper):
     """Show the agent no contact at any frame: ``contact_heatmap`` and ``contact_points``
     are all zeros, the values :class:`Im2ContactObservation` gives at a frame without
-    contact.
+    contact (with ``source="ground_truth"``; the model's probability map is never exactly
+    zero, so for a model-fed agent zeros are fainter than any frame it trained on).
 
     A test-time ablation: evaluated blind, an agent trained with contact observations shows
     how much of its success it owes to them (an agent that ignores them does as well blind).
