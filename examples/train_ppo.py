@@ -211,7 +211,7 @@ def make_env(
     alone. ``blind_contacts``: the contact observations are kept but show no contact at
     any frame (:class:`~contact_gym.wrappers.BlindContacts`), a test-time ablation; needs
     contact observations and an agent acting alone (a residual's base would still read
-    them).
+    them). With ``contact="model"`` the network is not run (its output would be blanked).
     """
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
@@ -251,13 +251,15 @@ def make_env(
         env.close()
         env = gym.make(task, **configs, **kwargs)
     crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
-    if contact == "model":
+    if contact == "model" and not blind_contacts:
         # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
         predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=True)
         env = Im2ContactObservation(
             env, source="model", predictor=predictor, model_map=model_map, **crop
         )
-    elif contact == "ground_truth":
+    elif contact != "none":
+        # Ground truth, or a blinded model agent: its blanked map would be thrown away, and
+        # ground truth gives the same spaces without running the network at every frame.
         env = Im2ContactObservation(env, source="ground_truth", **crop)
     if blind_contacts:
         # Directly above the source, so that the memory and offsets derive from blanks too.
@@ -329,7 +331,7 @@ def env_from_args(args):
         args.env_config,
         args.pool_touch,
         args.privileged_critic,
-        getattr(args, "blind_contacts", False),
+        args.blind_contacts,
     )
 
 
