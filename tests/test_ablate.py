@@ -17,6 +17,10 @@ from perception.train import TrainConfig
 TINY = ["--frames-per-episode", "25", "--width", "160", "--height", "120", "--no-progress"]
 SMALL = ["--base-channels", "4", "--epochs", "1", "--batch-size", "4", "--no-progress"]
 
+# The module's datasets and ablation runs are built once (about 50 s): with `pytest -n N` its
+# tests stay on one worker, so they are not built again on another.
+pytestmark = pytest.mark.xdist_group("ablate")
+
 
 @pytest.fixture(scope="module")
 def datasets(tmp_path_factory) -> tuple[Path, Path]:

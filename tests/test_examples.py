@@ -25,6 +25,10 @@ import gap_side_probe  # noqa: E402
 import rollout  # noqa: E402
 import train_ppo  # noqa: E402
 
+# 64 steps in one rollout of 64 frames: with the default rollout (512 frames an env) PPO
+# would collect 512 frames before its first update, whatever --timesteps asks for.
+TINY_RUN = ["--timesteps", "64", "--n-steps", "64", "--batch-size", "64"]
+
 
 def test_rollout_writes_video_and_contact_sheet(tmp_path):
     rollout.main(["--frames", "6", "--tiles", "4", "--scale", "1", "--out", str(tmp_path)])
@@ -35,7 +39,7 @@ def test_rollout_writes_video_and_contact_sheet(tmp_path):
 
 def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
     result = train_ppo.main(
-        ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--out", str(tmp_path)]
+        [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--out", str(tmp_path)]
     )
     for name in ("model.zip", "vecnormalize.pkl", "eval.json", "eval.mp4"):
         assert (tmp_path / name).is_file(), name
@@ -71,7 +75,7 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
 def test_observe_target_is_recorded_and_kept_by_eval_only(tmp_path):
     out = ["--out", str(tmp_path)]
     trained = train_ppo.main(
-        ["--observe-target", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1"]
+        ["--observe-target", *TINY_RUN, "--n-envs", "1", "--eval-episodes", "1"]
         + ["--no-video", *out]
     )
     assert trained["observe_target"] is True
@@ -98,7 +102,7 @@ def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
     env.close()
     out = ["--out", str(tmp_path)]
     trained = train_ppo.main(
-        ["--frame-stack", "3", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1"]
+        ["--frame-stack", "3", *TINY_RUN, "--n-envs", "1", "--eval-episodes", "1"]
         + ["--no-video", *out]
     )
     assert trained["frame_stack"] == 3
@@ -143,7 +147,7 @@ def test_stack_vectors_only_is_recorded_kept_by_eval_only_and_needs_a_stack(tmp_
     with pytest.raises(ValueError, match="stack_vectors_only .* needs frame_stack >= 2"):
         train_ppo.make_env("BookInsertion-v0", "none", (120, 160), stack_vectors_only=True)
     out = ["--out", str(tmp_path)]
-    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    base = [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     with pytest.raises(SystemExit):
         train_ppo.main(["--stack-vectors-only", *base, "--out", str(tmp_path / "bad")])
     assert "--stack-vectors-only chooses what --frame-stack stacks" in capsys.readouterr().err
@@ -181,7 +185,7 @@ def test_hide_joint_velocities_is_recorded_and_kept_by_eval_only(tmp_path):
     assert not obs["proprio"][7:14].any() and obs["proprio"][14:17].any()
     env.close()
     out = ["--out", str(tmp_path)]
-    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    base = [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     trained = train_ppo.main(["--hide-joint-velocities", "--contact", "none", *base, *out])
     assert trained["hide_joint_velocities"] is True
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
@@ -214,7 +218,7 @@ def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_cont
             )
     out = ["--out", str(tmp_path)]
     trained = train_ppo.main(
-        ["--contact-memory", "--contact-offsets", "--timesteps", "64", "--n-envs", "1"]
+        ["--contact-memory", "--contact-offsets", *TINY_RUN, "--n-envs", "1"]
         + ["--eval-episodes", "1", "--no-video", *out]
     )
     assert trained["contact_memory"] is True and trained["contact_offsets"] is True
@@ -231,7 +235,7 @@ def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_cont
             train_ppo.main(["--eval-only", f"--{key.replace('_', '-')}", "--no-video", *out])
     (tmp_path / "eval.json").write_text(json.dumps(record))
     with pytest.raises(SystemExit):
-        train_ppo.main(["--init-from", str(tmp_path), "--contact-memory", "--timesteps", "64"]
+        train_ppo.main(["--init-from", str(tmp_path), "--contact-memory", *TINY_RUN]
                        + ["--out", str(tmp_path / "y")])  # fmt: skip
     assert "trained with contact_offsets=True" in capsys.readouterr().err
 
@@ -240,7 +244,7 @@ def test_privileged_critic_is_recorded_kept_by_eval_only_and_only_the_critic_rea
     tmp_path, capsys
 ):
     out = ["--out", str(tmp_path)]
-    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    base = [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     with pytest.raises(SystemExit):
         train_ppo.main(["--privileged-critic", "--recurrent", *base, "--out", str(tmp_path / "x")])
     assert "not with --recurrent" in capsys.readouterr().err
@@ -264,7 +268,7 @@ def assert_extractors_are_separate(policy) -> None:
 
 def test_separate_critic_has_its_own_extractor_on_the_actors_inputs_and_is_kept(tmp_path, capsys):
     out = ["--out", str(tmp_path)]
-    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    base = [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     with pytest.raises(SystemExit):
         train_ppo.main(
             ["--separate-critic", "--privileged-critic", *base, "--out", str(tmp_path / "x")]
@@ -321,7 +325,7 @@ def test_residual_agent_corrects_the_scripted_baseline_and_is_evaluated_so(tmp_p
             train_ppo.main([*argv, "--out", str(tmp_path / "x")])
     out = ["--out", str(tmp_path)]
     trained = train_ppo.main(
-        ["--residual", "0.1", "--residual-blind-base", "--timesteps", "64", "--n-envs", "1"]
+        ["--residual", "0.1", "--residual-blind-base", *TINY_RUN, "--n-envs", "1"]
         + ["--eval-episodes", "1", "--no-video", *out]
     )
     assert trained["residual"] == 0.1 and trained["residual_blind_base"] is True
@@ -333,9 +337,7 @@ def test_residual_agent_corrects_the_scripted_baseline_and_is_evaluated_so(tmp_p
     with pytest.raises(ValueError, match="trained with --residual 0.1"):
         train_ppo.main(["--eval-only", "--residual", "0.2", "--no-video", *out])
     with pytest.raises(SystemExit):  # an agent acting alone would not fit its network
-        train_ppo.main(
-            ["--init-from", str(tmp_path), "--timesteps", "64", "--out", str(tmp_path / "y")]
-        )
+        train_ppo.main(["--init-from", str(tmp_path), *TINY_RUN, "--out", str(tmp_path / "y")])
     assert "trained with residual=0.1" in capsys.readouterr().err
 
 
@@ -348,7 +350,7 @@ def test_recurrent_policy_carries_its_state_through_evaluation_episodes(tmp_path
 
     out = ["--out", str(tmp_path), "--no-video"]
     trained = train_ppo.main(
-        ["--recurrent", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", *out]
+        ["--recurrent", *TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", *out]
     )
     assert trained["recurrent"] is True
     model = RecurrentPPO.load(tmp_path / "model.zip", device="cpu")
@@ -399,7 +401,7 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
     env.close()
     out = ["--out", str(tmp_path), "--no-video"]
     trained = train_ppo.main(
-        ["--task", "BookInsertionNoSlide-v0", "--contact", "none", "--timesteps", "64"]
+        ["--task", "BookInsertionNoSlide-v0", "--contact", "none", *TINY_RUN]
         + ["--n-envs", "1", "--eval-episodes", "1", "--task-config", "slide_weight=0"]
         + ["--env-config", "joint_velocity_noise_std=0.05", *out]
     )
@@ -450,7 +452,7 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
     # recording what the saved agent was trained with.
     exact_on = train_ppo.main(
         ["--init-from", str(tmp_path), "--task", "BookInsertionNoSlide-v0"]
-        + ["--contact", "none", "--task-config", "slide_weight=0", "--timesteps", "64"]
+        + ["--contact", "none", "--task-config", "slide_weight=0", *TINY_RUN]
         + ["--n-envs", "1", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path / "y")]
     )
     assert not exact_on["env_config"] and exact_on["task_config"] == {"slide_weight": "0"}
@@ -712,7 +714,7 @@ def test_init_from_may_change_the_task_config_while_the_spaces_stay(tmp_path, ca
     """A curriculum: the agent trained on the book task goes on under a slide allowance;
     a config that gave another observation space would be refused, naming the flag."""
     first, slide = tmp_path / "first", ["--task-config", "max_slide=0.04"]
-    base = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+    base = [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     train_ppo.main([*base, "--out", str(first)])
     result = train_ppo.main(
         [*base, *slide, "--init-from", str(first), "--out", str(tmp_path / "s")]
@@ -740,9 +742,10 @@ def test_init_from_may_change_the_task_config_while_the_spaces_stay(tmp_path, ca
 
 def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_path):
     out = ["--out", str(tmp_path)]
+    # 3 s episodes, which --eval-only keeps: each evaluation frame runs the network.
     train_ppo.main(
-        ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
-        + ["--image-size", "240", "320", *out]
+        [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
+        + ["--image-size", "240", "320", "--env-config", "episode_seconds=3", *out]
     )
     trained = json.loads((tmp_path / "eval.json").read_text())
     assert trained["image_size"] == [240, 320] and trained["contact"] == "ground_truth"
@@ -786,7 +789,7 @@ def test_eval_only_blind_contacts_blanks_them_and_keeps_the_training_result(
     heatmap and points blank at every frame, stored apart; it needs --eval-only and an agent
     that has contact observations."""
     out = ["--out", str(tmp_path / "gt")]
-    tiny = ["--task", "ToolPoke-v0", "--timesteps", "64", "--n-envs", "1", "--eval-episodes"]
+    tiny = ["--task", "ToolPoke-v0", *TINY_RUN, "--n-envs", "1", "--eval-episodes"]
     train_ppo.main([*tiny, "1", "--no-video", *out])
     trained = json.loads((tmp_path / "gt" / "eval.json").read_text())
     touched, shown = [], []  # per frame: the source's heatmap, the policy's input
@@ -837,12 +840,14 @@ def test_eval_only_evaluates_as_trained_by_default(tmp_path):
     out = ["--out", str(tmp_path)]
     trained = train_ppo.main(
         ["--task", "ToolPoke-v0", "--contact", "model", "--model-map", "peaks"]
-        + ["--model-weights", "im2contact_small_poke", "--seed", "3", "--timesteps", "64"]
+        + ["--model-weights", "im2contact_small_poke", "--seed", "3", *TINY_RUN]
         + ["--n-envs", "1", "--eval-episodes", "1", "--no-video", *out]
+        + ["--env-config", "episode_seconds=2"]  # 20 frames an episode, each run by the network
     )
     assert trained["seeds"] == [train_ppo.EVAL_SEED_BASE + 3000]
     again = train_ppo.main(["--eval-only", "--eval-episodes", "1", "--no-video", *out])
-    for key in ("task", "contact", "model_map", "model_weights", "seed", "seeds", "image_size"):
+    keys = ("task", "contact", "model_map", "model_weights", "seed", "seeds", "image_size")
+    for key in (*keys, "env_config"):
         assert again[key] == trained[key], key
     assert again["successes_mean_action"] == trained["successes_mean_action"]
     assert "trained_contact" not in again  # the same source: eval.json itself was updated

@@ -234,6 +234,7 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray instance, on one worker under `pytest -n N`
 class TestRayBackend:
     def test_matches_local_backend(self, local_ray, tmp_path: Path) -> None:
         from perception.ray_backend import RayBackend

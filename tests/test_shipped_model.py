@@ -73,10 +73,11 @@ def test_shipped_toolpoke_model_finds_the_stick_better_than_the_default(tmp_path
     from perception.predictor import default_weights_path
 
     data = tmp_path / "poke"
-    argv = ["--task", "ToolPoke-v0", "--episodes", "2", "--seed", "5", "--out", str(data)]
+    # One episode (60 frames, about half of them touching): each frame costs both networks.
+    argv = ["--task", "ToolPoke-v0", "--episodes", "1", "--seed", "5", "--out", str(data)]
     assert generate([*argv, "--no-progress"]) == 0
     paths = [default_weights_path(n) for n in ("im2contact_small", "im2contact_small_poke")]
-    report = evaluate_checkpoints(paths, str(data), episodes=[0, 1], bf16=True, progress=False)
+    report = evaluate_checkpoints(paths, str(data), episodes=[0], bf16=True, progress=False)
     default, poke = report["results"]["sim"].values()
     assert poke["tp"] + poke["fn"] > 10  # the stick touched the table
     assert poke["f1"] >= 0.8 and poke["f1"] > default["f1"] + 0.1, (poke, default)
