@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import os
 
+import pytest
 
-def pytest_configure(config) -> None:
+
+def pytest_configure(config: pytest.Config) -> None:
     workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
     if workers:
         import torch
