@@ -73,7 +73,7 @@ def test_shipped_toolpoke_model_finds_the_stick_better_than_the_default(tmp_path
     from perception.predictor import default_weights_path
 
     data = tmp_path / "poke"
-    # One episode (60 frames, about half of them touching): each frame costs both networks.
+    # One episode (60 frames) is enough to tell the two apart; each frame costs both networks.
     argv = ["--task", "ToolPoke-v0", "--episodes", "1", "--seed", "5", "--out", str(data)]
     assert generate([*argv, "--no-progress"]) == 0
     paths = [default_weights_path(n) for n in ("im2contact_small", "im2contact_small_poke")]
