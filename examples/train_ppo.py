@@ -68,6 +68,7 @@ from policies.imitation import (
     collect_demonstrations,
     dagger,
 )
+from policies.outcomes import EpisodeOutcome
 from policies.reactive import ReactiveBookPolicy
 from policies.residual import ResidualAction
 from policies.scripted import (
@@ -379,7 +380,7 @@ def evaluate(
     venv.obs_rms = stats.obs_rms
     env = venv.envs[0]
     seeds = [seed_base + args.seed * 1000 + i for i in range(episodes)]
-    successes, returns, frames = [], [], []
+    successes, returns, frames, outcomes = [], [], [], []
     for i, seed in enumerate(seeds):
         venv.seed(seed)
         # The stochastic policy samples from torch's global generator: seeded per episode, a
@@ -388,6 +389,7 @@ def evaluate(
         obs = venv.reset()
         done, total = False, 0.0
         state, episode_start = None, np.ones((1,), dtype=bool)
+        outcome = EpisodeOutcome()
         while not done:
             if video is not None and i == 0:
                 frames.append(overlay(env.unwrapped.render_depth_rgb(True)[0], _shown(env)))
@@ -398,8 +400,10 @@ def evaluate(
             episode_start = dones
             total += float(reward[0])
             done = bool(dones[0])
+            outcome.step(infos[0])
         successes.append(bool(infos[0].get("is_success", False)))
         returns.append(total)
+        outcomes.append(outcome.result())
     venv.close()
     if video is not None and frames:
         imageio.mimsave(video, frames, fps=10, macro_block_size=1)
@@ -410,7 +414,20 @@ def evaluate(
         "seeds": seeds,
         # Per seed, so that runs evaluated on the same seeds can be compared pairwise.
         "successes": successes,
+        # What each episode ended with (policies.outcomes), to read why one failed.
+        "outcomes": outcomes,
     }
+
+
+def evaluate_both(model, stats: VecNormalize, args, video: Path | None) -> dict:
+    """:func:`evaluate` of the stochastic policy (recording ``video``) and of its mean
+    action on the same held-out seeds, the latter's figures under ``*_mean_action``."""
+    result = evaluate(model, stats, args, args.eval_episodes, video)
+    mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
+    result["success_rate_mean_action"] = mean_action["success_rate"]
+    result["successes_mean_action"] = mean_action["successes"]
+    result["outcomes_mean_action"] = mean_action["outcomes"]
+    return result
 
 
 def _shown(env: gym.Env) -> np.ndarray | None:
@@ -626,10 +643,7 @@ def evaluate_saved(args, out: Path) -> dict:
     dummy = DummyVecEnv([lambda: env_from_args(args)])
     stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
     video = None if args.no_video else path.with_suffix(".mp4")
-    result = evaluate(model, stats, args, args.eval_episodes, video)
-    mean_action = evaluate(model, stats, args, args.eval_episodes, None, deterministic=True)
-    result["success_rate_mean_action"] = mean_action["success_rate"]
-    result["successes_mean_action"] = mean_action["successes"]
+    result = evaluate_both(model, stats, args, video)
     # What the training recorded of the agent and its run; task and contact source are this
     # evaluation's own (set below).
     keep = tuple(k for k in AGENT_SETTINGS if k not in SOURCE_SETTINGS) + (
@@ -1496,10 +1510,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     t0 = time.perf_counter()
     video = None if args.no_video else out / "eval.mp4"
-    result = evaluate(model, venv, args, args.eval_episodes, video)
-    mean_action = evaluate(model, venv, args, args.eval_episodes, None, deterministic=True)
-    result["success_rate_mean_action"] = mean_action["success_rate"]
-    result["successes_mean_action"] = mean_action["successes"]
+    result = evaluate_both(model, venv, args, video)
     result.update(
         task=args.task,
         contact=args.contact,

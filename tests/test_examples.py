@@ -46,9 +46,13 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "eval.json").read_text())
     assert saved["episodes"] == 1 and 0.0 <= saved["success_rate"] <= 1.0
     assert saved["success_rate"] == result["success_rate"]
-    for key in ("successes", "successes_mean_action"):  # one per held-out seed
-        assert len(saved[key]) == len(saved["seeds"]) == 1
+    for key in ("successes", "successes_mean_action", "outcomes", "outcomes_mean_action"):
+        assert len(saved[key]) == len(saved["seeds"]) == 1  # one per held-out seed
     assert float(saved["successes"][0]) == saved["success_rate"]
+    # What each episode ended with, the success flag among it.
+    for outcome, success in zip(saved["outcomes"], saved["successes"], strict=True):
+        assert outcome["is_success"] == success and 0 < outcome["frames"] <= 100  # 10 s
+        assert outcome["peak_contact_force"] == outcome["peak_force"]  # the same frame-end sums
     assert saved["bf16"] is False
     switched = []
 

@@ -1,0 +1,68 @@
+"""policies.outcomes: what an evaluation episode ended with."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from contact_gym.envs.tool_poke import ToolPokeEnv
+from policies.outcomes import EpisodeOutcome, scalar_fields
+
+
+def test_scalar_fields_keeps_numbers_and_flags_only():
+    info = {
+        "is_success": np.bool_(True),
+        "frame": np.int64(3),
+        "depth": np.float32(0.25),
+        "zero_d": np.array(1.5),
+        "nan": float("nan"),
+        "point": np.zeros(3),
+        "nested": {"a": 1},
+        "name": "book",
+    }
+    fields = scalar_fields(info)
+    assert fields == {"is_success": True, "frame": 3, "depth": 0.25, "zero_d": 1.5, "nan": None}
+    assert type(fields["is_success"]) is bool and type(fields["frame"]) is int
+    json.dumps(fields, allow_nan=False)  # strict JSON: the NaN became null
+
+
+def test_episode_outcome_follows_a_descent_onto_the_table():
+    """The stick driven straight down: no force while it is in the air, then the first
+    frame with force is recorded, the peak is the largest summed force seen, and the last
+    frame's task fields come along."""
+    env = ToolPokeEnv(width=160, height=120)
+    try:
+        _, info = env.reset(seed=0)
+        outcome = EpisodeOutcome()
+        forces = []
+        for _ in range(15):
+            _, _, terminated, truncated, info = env.step(np.array([0, 0, -0.02], np.float32))
+            outcome.step(info)
+            contacts = info["contacts"]
+            forces.append(float(np.sum(contacts.force_normal)) if len(contacts) else 0.0)
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    result = outcome.result()
+    assert result["frames"] == len(forces)
+    touching = [i + 1 for i, f in enumerate(forces) if f > 0]
+    assert touching, "the stick never reached the table"
+    assert touching[0] > 1  # it starts above the table
+    assert result["first_force_frame"] == touching[0]
+    assert result["peak_contact_force"] == max(forces) > 0
+    assert result["tip_mark_distance"] == info["tip_mark_distance"]
+    assert result["is_success"] == info["is_success"]
+    assert "tool_tip" not in result and "contacts" not in result  # arrays and sets left out
+    json.dumps(result, allow_nan=False)
+
+
+def test_episode_outcome_of_an_episode_without_touch():
+    outcome = EpisodeOutcome()
+    outcome.step({"frame": 1, "contact_force": 0.0})
+    outcome.step({"frame": 2, "contact_force": 0.0, "frames": 99})
+    result = outcome.result()
+    # The counts are the outcome's own, over a task field of the same name.
+    assert result["frames"] == 2 and result["frame"] == 2
+    assert result["first_force_frame"] is None and result["peak_contact_force"] == 0.0
