@@ -1,13 +1,20 @@
-"""policies.outcomes: what an evaluation episode ended with."""
+"""policies.outcomes, what an evaluation episode ended with, and examples/outcome_table.py."""
 
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from contact_gym.envs.tool_poke import ToolPokeEnv
 from policies.outcomes import EpisodeOutcome, scalar_fields
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+
+import outcome_table  # noqa: E402
 
 
 def test_scalar_fields_keeps_numbers_and_flags_only():
@@ -66,3 +73,33 @@ def test_episode_outcome_of_an_episode_without_touch():
     # The counts are the outcome's own, over a task field of the same name.
     assert result["frames"] == 2 and result["frame"] == 2
     assert result["first_force_frame"] is None and result["peak_contact_force"] == 0.0
+
+
+def _record(tmp_path: Path, **fields) -> Path:
+    (tmp_path / "eval.json").write_text(json.dumps({"task": "T", "contact": "none", **fields}))
+    return tmp_path
+
+
+def test_outcome_table_sets_failures_against_successes(tmp_path, capsys):
+    outcomes = [
+        {"is_success": True, "frames": 30, "peak_force": 20.0, "failed": False, "gap": 0.1},
+        {"is_success": True, "frames": 40, "peak_force": 30.0, "failed": False, "gap": 0.1},
+        {"is_success": False, "frames": 60, "peak_force": 55.0, "failed": True, "gap": 0.1},
+        {"is_success": False, "frames": 60, "peak_force": None, "failed": False, "gap": 0.1},
+    ]
+    rows = outcome_table.main([str(_record(tmp_path, outcomes=outcomes))])
+    # gap is the same everywhere and is_success is what the rows are split by: left out.
+    assert rows == [
+        ("failed", 0.0, 0.5, 1),
+        ("frames", 35.0, 60.0, 2),
+        ("peak_force", 25.0, 55.0, 1),  # the null is no value, not a zero
+    ]
+    printed = capsys.readouterr().out
+    assert "2 successes, 2 failures" in printed and "1/2" in printed
+
+
+def test_outcome_table_names_a_record_without_outcomes(tmp_path):
+    with pytest.raises(ValueError, match="no 'outcomes_mean_action'.*--eval-only"):
+        outcome_table.main([str(_record(tmp_path, successes=[True])), "--mean-action"])
+    with pytest.raises(FileNotFoundError, match="no evaluation record"):
+        outcome_table.main([str(tmp_path / "missing")])
