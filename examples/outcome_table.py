@@ -6,7 +6,7 @@ every numeric field that is not the same in all episodes, its median over the su
 and over the failures, and how many failures had the field set (a flag true, a frame
 recorded):
 
-    python examples/outcome_table.py outputs/ppo_BookInsertion-v0_ground_truth_s0
+    python examples/outcome_table.py outputs/ppo_BookInsertion-v0_ground_truth_seed0
     python examples/outcome_table.py DIR/eval_model_peaks.json --mean-action
 """
 
