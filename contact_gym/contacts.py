@@ -84,6 +84,12 @@ class ContactSet:
     def __len__(self) -> int:
         return int(self.pos_world.shape[0])
 
+    @property
+    def total_normal_force(self) -> float:
+        """Sum of the rows' normal forces, N (0.0 without contacts): the frame's contact force
+        that the task rewards, force limits and ``info["contact_force"]`` read."""
+        return float(self.force_normal.sum())
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ContactSet):
             return NotImplemented

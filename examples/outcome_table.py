@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> list[tuple[str, float | None, float |
         f"{record.get('task', '?')}, {record.get('contact', '?')} contacts, {policy}: "
         f"{len(outcomes) - failures} successes, {failures} failures"
     )
+    if failures == 0:
+        print("every episode succeeded: there are no failures to set apart")
+        return rows
     width = max([len("field"), *(len(r[0]) for r in rows)])
     print(f"{'field':<{width}}  {'successes':>10}  {'failures':>10}  set in failures")
 

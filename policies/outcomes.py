@@ -39,13 +39,14 @@ def _json_scalar(value) -> bool | int | float | None:
 
 
 def scalar_fields(info: dict) -> dict[str, bool | int | float | None]:
-    """The entries of ``info`` that are single numbers or flags (numpy 0-d arrays included),
-    JSON-ready; arrays, contact sets and nested dicts are left out."""
+    """The entries of ``info`` that are single real numbers or flags (numpy 0-d arrays
+    included), JSON-ready; arrays, complex numbers, contact sets and nested dicts are left
+    out."""
     out = {}
     for key, value in info.items():
         if isinstance(value, np.ndarray) and value.ndim == 0:
             value = value.item()
-        if isinstance(value, (bool, np.bool_, Real, np.number)):
+        if isinstance(value, (bool, np.bool_, Real)):  # numpy's reals are Real
             out[key] = _json_scalar(value)
     return out
 
@@ -63,9 +64,7 @@ class EpisodeOutcome:
         """Record the ``info`` of the step just taken."""
         self.frames += 1
         contacts = info.get("contacts")
-        force = (
-            float(np.sum(contacts.force_normal)) if contacts is not None and len(contacts) else 0.0
-        )
+        force = contacts.total_normal_force if contacts is not None else 0.0
         if force > 0 and self.first_force_frame is None:
             self.first_force_frame = self.frames
         self.peak_contact_force = max(self.peak_contact_force, force)

@@ -81,6 +81,14 @@ def test_touching_contacts_keep_their_force_and_the_model_is_left_alone():
     assert np.array_equal(touching.pos_world, plain.pos_world)
     assert np.array_equal(touching.force_normal, plain.force_normal)
     assert np.array_equal(model.geom_margin, margins)  # the margin was raised for one call only
+    assert touching.total_normal_force == pytest.approx(float(touching.force_normal.sum()))
+    assert touching.total_normal_force > 0
+    near_only = _extractor(model, "sphere", 0.001)
+    _place(model, data, 0.0005, 0.0005)
+    near = near_only.extract(data, _K, _T, None)
+    assert len(near) >= 1 and near.total_normal_force == 0.0
+    empty = con.ContactSet.empty().total_normal_force
+    assert empty == 0.0 and isinstance(empty, float)
 
 
 def test_bad_tolerance_is_rejected():

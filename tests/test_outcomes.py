@@ -27,6 +27,7 @@ def test_scalar_fields_keeps_numbers_and_flags_only():
         "point": np.zeros(3),
         "nested": {"a": 1},
         "name": "book",
+        "complex": np.complex64(1 + 2j),  # a number, but not one JSON can hold
     }
     fields = scalar_fields(info)
     assert fields == {"is_success": True, "frame": 3, "depth": 0.25, "zero_d": 1.5, "nan": None}
@@ -47,7 +48,7 @@ def test_episode_outcome_follows_a_descent_onto_the_table():
             _, _, terminated, truncated, info = env.step(np.array([0, 0, -0.02], np.float32))
             outcome.step(info)
             contacts = info["contacts"]
-            forces.append(float(np.sum(contacts.force_normal)) if len(contacts) else 0.0)
+            forces.append(contacts.total_normal_force)
             if terminated or truncated:
                 break
     finally:
@@ -96,6 +97,15 @@ def test_outcome_table_sets_failures_against_successes(tmp_path, capsys):
     ]
     printed = capsys.readouterr().out
     assert "2 successes, 2 failures" in printed and "1/2" in printed
+
+
+def test_outcome_table_says_when_there_is_no_failure(tmp_path, capsys):
+    outcomes = [{"is_success": True, "frames": 30}, {"is_success": True, "frames": 40}]
+    rows = outcome_table.main([str(_record(tmp_path, outcomes=outcomes))])
+    assert rows == [("frames", 35.0, None, 0)]
+    printed = capsys.readouterr().out
+    assert "2 successes, 0 failures" in printed and "no failures to set apart" in printed
+    assert "0/0" not in printed
 
 
 def test_outcome_table_names_a_record_without_outcomes(tmp_path):

@@ -512,7 +512,7 @@ class BookInsertionEnv(FrameTaskEnv):
         bottom, tilt = self.book_bottom()
         depth = self.insertion_depth(bottom)
         contacts = info["contacts"]
-        force = float(np.sum(contacts.force_normal)) if len(contacts) else 0.0
+        force = contacts.total_normal_force
         self.peak_force = max(self.peak_force, force)
         slid = 0.0
         if self._last_bottom is not None and self.resting_on_row(contacts, bottom):

@@ -299,9 +299,8 @@ class ToolPokeEnv(FrameTaskEnv):
         cfg = self.task_cfg
         tip = self.tool_tip()
         contacts = info["contacts"]
-        on_table = np.asarray(contacts.partner_kind == "table") if len(contacts) else []
-        force = float(np.sum(contacts.force_normal)) if len(contacts) else 0.0
-        table_force = float(np.sum(contacts.force_normal[on_table])) if len(contacts) else 0.0
+        force = contacts.total_normal_force
+        table_force = float(contacts.force_normal[contacts.partner_kind == "table"].sum())
         dist = float(np.linalg.norm(tip[:2] - self.mark))
         pressing = table_force >= cfg.min_force and dist <= cfg.success_radius
         self._held.append((pressing, tip[:2].copy()))

@@ -321,7 +321,7 @@ class ToolPushEnv(FrameTaskEnv):
         dist = float(np.linalg.norm(obj[:2] - self.goal))
         tool_dist = float(np.linalg.norm(tip[:2] - obj[:2]))
         contacts = info["contacts"]
-        force = float(np.sum(contacts.force_normal)) if len(contacts) else 0.0
+        force = contacts.total_normal_force
         success = dist <= cfg.success_tolerance
         reward = (
             -cfg.object_weight * dist
