@@ -48,7 +48,7 @@ def test_episode_outcome_follows_a_descent_onto_the_table():
             _, _, terminated, truncated, info = env.step(np.array([0, 0, -0.02], np.float32))
             outcome.step(info)
             contacts = info["contacts"]
-            forces.append(contacts.total_normal_force)
+            forces.append(float(contacts.force_normal.sum()))  # not the property under test
             if terminated or truncated:
                 break
     finally:
