@@ -1,7 +1,8 @@
 """Benchmark: ContactPanda-v0 env steps/s with depth observations vs. the physics+render floor.
 
-The floor is measured in the same process on the same compiled scene: per env step, the same
-number of raw ``mj_step`` calls plus one depth render, nothing else. The ratio env/floor
+The floor is measured in the same process on the same compiled scene: each env step is
+replayed from the state it started in as the same number of raw ``mj_step`` calls plus one
+depth render, nothing else. The ratio env/floor
 (time per step) shows what the controller, contact labelling and observation assembly
 cost on top. Target (issue 2): ratio <= 1.15 and >= 60 env steps/s on one core.
 
@@ -25,7 +26,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--rounds", type=int, default=6, help="alternating env/floor blocks")
     args = parser.parse_args()
 
     env = gym.make("ContactPanda-v0", env_config=EnvConfig(action_mode="tick"))
@@ -43,38 +43,37 @@ def main() -> None:
     groups = base._groups
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     state = np.empty(mujoco.mj_stateSize(m, spec))
-
-    # Alternate env and floor blocks so that load from other processes hits both alike.
-    # The floor replays the very states the env went through (same contacts, same cost).
+    # The floor replays each env step from the state it started in, on its own mjData so
+    # the env's rollout is left as it is: same contacts, same cost. Pairing env and floor
+    # step by step lets the host's load, which comes and goes within seconds on a shared
+    # machine, hit both alike; the median of the per-step ratios ignores the bursts.
+    replay = mujoco.MjData(m)
     env_times, floor_times, n_contact_frames = [], [], 0
-    block = max(1, args.steps // args.rounds)
-    for r in range(args.rounds):
-        states = []
+    for a in actions[5:]:
+        mujoco.mj_getState(m, d, state, spec)
         t0 = time.perf_counter()
-        for a in actions[r * block : (r + 1) * block]:
-            mujoco.mj_getState(m, d, state, spec)
-            states.append(state.copy())
-            _, _, _, truncated, info = env.step(a)
-            n_contact_frames += len(info["contacts"]) > 0
-        env_times.append((time.perf_counter() - t0) / block)
-        saved = states[-1].copy()
-        mujoco.mj_getState(m, d, saved, spec)
+        _, _, _, _, info = env.step(a)
+        env_times.append(time.perf_counter() - t0)
+        n_contact_frames += len(info["contacts"]) > 0
+        mujoco.mj_setState(m, replay, state, spec)
         t0 = time.perf_counter()
-        for s in states:
-            mujoco.mj_setState(m, d, s, spec)
-            mujoco.mj_step(m, d, nstep=steps_per_frame)
-            base.renderer.render(d, base.info_ids.camera, groups, rgb=False, depth=True)
-        floor_times.append((time.perf_counter() - t0) / block)
-        mujoco.mj_setState(m, d, saved, spec)
-    env_time, floor_time = float(np.median(env_times)), float(np.median(floor_times))
-    args.steps = block * args.rounds
+        mujoco.mj_step(m, replay, nstep=steps_per_frame)
+        base.renderer.render(replay, base.info_ids.camera, groups, rgb=False, depth=True)
+        floor_times.append(time.perf_counter() - t0)
+    env_t, floor_t = np.asarray(env_times), np.asarray(floor_times)
+    env_time, floor_time = float(np.median(env_t)), float(np.median(floor_t))
+    ratio = float(np.median(env_t / floor_t))
+    args.steps = len(env_t)
 
-    print(f"env:   {1.0 / env_time:7.1f} steps/s  ({env_time * 1e3:.2f} ms/step)")
+    print(f"env:   {1.0 / env_time:7.1f} steps/s  ({env_time * 1e3:.2f} ms/step, median)")
     print(
         f"floor: {1.0 / floor_time:7.1f} steps/s  ({floor_time * 1e3:.2f} ms/step: "
         f"{steps_per_frame} mj_step + 1 depth render)"
     )
-    print(f"ratio env/floor time: {env_time / floor_time:.3f}  (target <= 1.15)")
+    print(
+        f"ratio env/floor time: {ratio:.3f}  (median over paired steps; target <= 1.15; "
+        f"ratio of the totals {env_t.sum() / floor_t.sum():.3f})"
+    )
     print(f"frames with contact: {n_contact_frames / args.steps:.1%}")
     env.close()
 
