@@ -48,13 +48,9 @@ PROPRIO_SLICES = {
 PROPRIO_DIM = 21
 #: Finite bounds of the proprio Box (far outside what the arm reaches: rad, rad/s, m).
 PROPRIO_BOUND = 1e3
-_INSTABILITY_WARNINGS = np.array(
-    [
-        int(mujoco.mjtWarning.mjWARN_BADQPOS),
-        int(mujoco.mjtWarning.mjWARN_BADQVEL),
-        int(mujoco.mjtWarning.mjWARN_BADQACC),
-        int(mujoco.mjtWarning.mjWARN_BADCTRL),
-    ]
+#: The warnings MuJoCo raises when it resets mjData after an instability (consecutive ids).
+_INSTABILITY_WARNINGS = slice(
+    int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADCTRL) + 1
 )
 
 
@@ -207,6 +203,8 @@ class ContactPandaEnv(gym.Env):
 
         self.ticks_per_frame = int(round(self.cfg.control_hz / self.cfg.frame_hz))
         self.episode_frames = int(round(self.cfg.episode_seconds * self.cfg.frame_hz))
+        self._target_low = np.asarray(self.cfg.target_low, dtype=float)
+        self._target_high = np.asarray(self.cfg.target_high, dtype=float)
         self.K = self.camera_cfg.intrinsics()
         self._groups = cam.visible_groups(self.camera_cfg.geometry)
 
@@ -376,17 +374,14 @@ class ContactPandaEnv(gym.Env):
         return obs, info
 
     # ------------------------------------------------------------------ stepping
-    def _instability_count(self) -> int:
-        return int(self.data.warning.number[_INSTABILITY_WARNINGS].sum())
-
     def _advance_tick(self) -> bool:
         """One control tick; False if the physics diverged (MuJoCo then resets mjData)."""
         self.controller.tick(self.data)
-        warnings_before = self._instability_count()
+        # A view, so it sees the counts the step raises; tolist() is cheaper than a sum.
+        warnings = self.data.warning.number[_INSTABILITY_WARNINGS]
+        warnings_before = warnings.tolist()
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
-        diverged = (
-            self._instability_count() != warnings_before or not np.isfinite(self.data.qacc).all()
-        )
+        diverged = warnings.tolist() != warnings_before or not np.isfinite(self.data.qacc).all()
         return not diverged
 
     def _check_action(self, action) -> np.ndarray:
@@ -408,10 +403,13 @@ class ContactPandaEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         deltas = self._check_action(action)
         saved = self._save_state()
-        low, high = np.asarray(self.cfg.target_low), np.asarray(self.cfg.target_high)
+        low, high = self._target_low, self._target_high
         diverged = False
         for delta in deltas:
-            target = np.clip(self.controller.target_pos(self.data) + delta, low, high)
+            # minimum/maximum: np.clip's dispatch costs more than the clipping at 50 Hz.
+            target = np.minimum(
+                np.maximum(self.controller.target_pos(self.data) + delta, low), high
+            )
             self.controller.set_target(self.data, target)
             if not self._advance_tick():
                 diverged = True
