@@ -346,7 +346,21 @@ def heatmap(binary_map: np.ndarray, sigma: float) -> np.ndarray:
     """
     if sigma <= 0:
         return binary_map.astype(np.float32)
-    if not binary_map.any():  # most frames: skip the blur
-        return np.zeros(binary_map.shape, np.float32)
-    blurred = cv2.GaussianBlur(binary_map.astype(np.float32), (0, 0), sigma)
-    return np.minimum(blurred / _blur_peak(float(sigma)), 1.0).astype(np.float32)
+    out = np.zeros(binary_map.shape, np.float32)
+    # Row and column reductions, not np.nonzero: 20x cheaper on a whole frame.
+    rows = np.flatnonzero(binary_map.any(axis=1))
+    if rows.size == 0:  # most frames: skip the blur
+        return out
+    cols = np.flatnonzero(binary_map[rows[0] : rows[-1] + 1].any(axis=0))
+    # Blur only the window the contacts' kernels reach (OpenCV's float kernel for sigma
+    # spans 4 sigma on each side): the same values as blurring the whole frame, where the
+    # rest is zeros, at a fraction of the cost. At the image's edges the window ends
+    # where the image does, so the border is reflected as it would be for the full frame.
+    reach = int(np.ceil(4 * sigma)) + 2
+    h, w = binary_map.shape
+    r0, r1 = max(rows[0] - reach, 0), min(rows[-1] + reach + 1, h)
+    c0, c1 = max(cols[0] - reach, 0), min(cols[-1] + reach + 1, w)
+    window = np.ascontiguousarray(binary_map[r0:r1, c0:c1], dtype=np.float32)
+    blurred = cv2.GaussianBlur(window, (0, 0), sigma)
+    out[r0:r1, c0:c1] = np.minimum(blurred / _blur_peak(float(sigma)), 1.0)
+    return out
