@@ -30,12 +30,9 @@ from pathlib import Path
 # model), and spinning threads made it ~10x slower on a 2-core machine.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import cv2
 import gymnasium as gym
-import imageio.v2 as imageio
 import numpy as np
 import torch
-from gymnasium.wrappers import FrameStackObservation, RescaleAction
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
@@ -45,18 +42,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.config_overrides import override_values, parse_overrides, with_overrides
-from contact_gym.wrappers import (
-    BlindContacts,
-    ContactMemory,
-    ContactOffsets,
-    FrameStackKeys,
-    Im2ContactObservation,
-    MaskProprio,
-    PrivilegedState,
-)
-from perception.predictor import PRETRAINED, Im2Contact
+from perception.predictor import PRETRAINED
 from perception.train import write_json
+from policies.agent_env import MAP_KEYS, make_agent_env, newest_frame, vector_keys
 from policies.asymmetric import AsymmetricPolicy
+from policies.evaluation import evaluate_policy
 from policies.extractors import ContactFeaturesExtractor, set_bf16
 from policies.imitation import (
     CLONE_LEARNING_RATE,
@@ -68,22 +58,12 @@ from policies.imitation import (
     collect_demonstrations,
     dagger,
 )
-from policies.outcomes import EpisodeOutcome
 from policies.reactive import ReactiveBookPolicy
-from policies.residual import ResidualAction
-from policies.scripted import (
-    SCRIPTED_POLICIES,
-    BookPolicyBase,
-    ground_truth_contacts,
-    no_contacts,
-    observed_contacts,
-)
+from policies.scripted import SCRIPTED_POLICIES, BookPolicyBase
 from policies.selection import BestCheckpoint
 
 #: ``--teacher``: the teachers of ``--bc-episodes`` other than the task's scripted baseline.
 TEACHERS = {"reactive": ReactiveBookPolicy}
-#: Observation keys the features extractor takes as images (CNN); the rest go to its MLP.
-MAP_KEYS = ("contact_heatmap",)
 #: Seeds at and above this are never used for training.
 EVAL_SEED_BASE = 1_000_000
 #: ``--select-best`` scores the policy on seeds from here (+ 1,000 x training seed + i):
@@ -156,153 +136,25 @@ SWITCH_SETTINGS = {
 }
 
 
-def make_env(
-    task: str,
-    contact: str,
-    image_size: tuple[int, int] | None,
-    model_map: str = "probability",
-    heatmap_crop: tuple[int, int] | None = None,
-    model_weights: str | None = None,
-    observe_target: bool = False,
-    frame_stack: int = 1,
-    contact_memory: bool = False,
-    task_config: dict[str, str] | None = None,
-    residual: float | None = None,
-    residual_blind_base: bool = False,
-    contact_offsets: bool = False,
-    stack_vectors_only: bool = False,
-    hide_joint_velocities: bool = False,
-    env_config: dict[str, str] | None = None,
-    pool_touch: bool = False,
-    privileged_critic: bool = False,
-    blind_contacts: bool = False,
-):
-    """The task env as the agent sees it: actions in [-1, 1], contact observations added.
-
-    ``heatmap_crop``: (rows, cols) of the contact heatmap's window around the EE, px;
-    None: the wrapper's default (90x110). ``model_weights``: the checkpoint of
-    ``contact="model"`` (None: the shipped weights). ``observe_target``: add
-    ``obs["target_offset"]``, the impedance target's lead over the EE (m, world frame).
-    ``frame_stack``: give the agent the last this many frames of every key, oldest first
-    (gymnasium's ``FrameStackObservation``, the first frame repeated at the start): the
-    policy has no other memory, and a contact seen before the book was lifted is gone
-    from the current frame. ``contact_memory``: add the contact points of the latest frame
-    that had any and their age (:class:`~contact_gym.wrappers.ContactMemory`); needs
-    contact observations. ``task_config``: fields of the task's config dataclass to change
-    from the registered id's (``{"slide_weight": "0"}``; :func:`with_overrides`).
-    ``residual``: the agent's action corrects the task's scripted baseline by at most this
-    fraction of the action bound (:class:`~policies.residual.ResidualAction`, which adds
-    ``obs["base_action"]``); None: the agent acts alone. The baseline reads the contacts the
-    agent is given (the simulator's for ``ground_truth``, the observed points for ``model``,
-    none for ``none``), or none with ``residual_blind_base``. ``contact_offsets``: add
-    the contact points in the EE frame (:class:`~contact_gym.wrappers.ContactOffsets`, and
-    their memory with ``contact_memory``); needs contact observations.
-    ``stack_vectors_only``: with ``frame_stack``, stack every key but the heatmap, which
-    stays the current frame's (:class:`~contact_gym.wrappers.FrameStackKeys`): with 8 frames
-    of the book tasks' ground-truth observations 13 kB a frame instead of 82 kB.
-    ``hide_joint_velocities``: zero the joint velocities in ``obs["proprio"]``
-    (:class:`~contact_gym.wrappers.MaskProprio`), which tell a touch's side as the
-    contacts do; the baselines behind ``residual`` still read them. ``env_config``: fields
-    of the task's :class:`~contact_gym.envs.EnvConfig` to change from the registered id's
-    (``{"joint_velocity_noise_std": "0.05"}``), as ``task_config`` does. ``pool_touch``:
-    the memory holds the latest touch pooled over its frames (``ContactMemory``'s
-    ``pool_touch``); needs ``contact_memory``. ``privileged_critic``: add
-    ``obs["privileged"]``, the task's simulator state (:class:`~contact_gym.wrappers.
-    PrivilegedState`), for the critic of :class:`~policies.asymmetric.AsymmetricPolicy`
-    alone. ``blind_contacts``: the contact observations are kept but show no contact at
-    any frame (:class:`~contact_gym.wrappers.BlindContacts`), a test-time ablation; needs
-    contact observations and an agent acting alone (a residual's base would still read
-    them). With ``contact="model"`` the network is not run (its output would be blanked).
-    """
-    if frame_stack < 1:
-        raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
-    if stack_vectors_only and frame_stack < 2:
-        raise ValueError(
-            "stack_vectors_only chooses what frame_stack stacks: it needs frame_stack >= 2"
-        )
-    if pool_touch and not contact_memory:
-        raise ValueError("pool_touch chooses what contact_memory remembers: it needs it")
-    if contact_memory and contact == "none":
-        raise ValueError("contact_memory needs contact observations: contact='none' has none")
-    if contact_offsets and contact == "none":
-        raise ValueError("contact_offsets needs contact observations: contact='none' has none")
-    if blind_contacts and contact == "none":
-        raise ValueError("blind_contacts blanks contact observations: contact='none' has none")
-    if blind_contacts and residual is not None:
-        raise ValueError(
-            "blind_contacts blanks the agent's contacts, and the residual's baseline would "
-            "still read them: evaluate an agent that acts alone"
-        )
-    keys = ("proprio", "ee_pixel", "target_offset") if observe_target else ("proprio", "ee_pixel")
-    kwargs = {"obs_keys": keys}
-    if image_size is not None:
-        kwargs["height"], kwargs["width"] = image_size
-    env = gym.make(task, **kwargs)
-    if task_config or env_config:
-        # The registered id's configs, as its factory builds them, with the fields changed.
-        configs = {}
-        if task_config:
-            registered = getattr(env.unwrapped, "task_cfg", None)
-            if registered is None:
-                env.close()
-                raise ValueError(f"--task-config: {task} has no task config to change")
-            configs["task_config"] = with_overrides(registered, task_config)
-        if env_config:
-            configs["env_config"] = with_overrides(env.unwrapped.cfg, env_config, "--env-config")
-        env.close()
-        env = gym.make(task, **configs, **kwargs)
-    crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
-    if contact == "model" and not blind_contacts:
-        # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
-        predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=True)
-        env = Im2ContactObservation(
-            env, source="model", predictor=predictor, model_map=model_map, **crop
-        )
-    elif contact != "none":
-        # Ground truth, or a blinded model agent: its blanked map would be thrown away, and
-        # ground truth gives the same spaces without running the network at every frame.
-        env = Im2ContactObservation(env, source="ground_truth", **crop)
-    if blind_contacts:
-        # Directly above the source, so that the memory and offsets derive from blanks too.
-        env = BlindContacts(env)
-    if contact_offsets:
-        env = ContactOffsets(env)
-    if residual is not None:
-        if task not in SCRIPTED_POLICIES:
-            raise ValueError(
-                f"residual: {task} has no scripted baseline to correct; tasks with one: "
-                f"{', '.join(sorted(SCRIPTED_POLICIES))}"
-            )
-        signal = {"ground_truth": ground_truth_contacts, "model": observed_contacts}
-        contact_fn = no_contacts if residual_blind_base else signal.get(contact, no_contacts)
-        base = SCRIPTED_POLICIES[task].for_env(env, contact_fn=contact_fn)
-        env = ResidualAction(env, base, residual)  # acts in [-1, 1] already
-    else:
-        # PPO's Gaussian starts with unit std: on the raw +-2 cm box nearly every action
-        # would be clipped to a corner. The agent acts in [-1, 1] instead.
-        ones = np.ones(env.action_space.shape, dtype=np.float32)
-        env = RescaleAction(env, -ones, ones)
-    if contact_memory:
-        env = ContactMemory(env, pool_touch=pool_touch)
-    if hide_joint_velocities:
-        env = MaskProprio(env, ("qvel",))
-    if privileged_critic:
-        env = PrivilegedState(env)
-    if frame_stack > 1 and stack_vectors_only:
-        maps = tuple(k for k in MAP_KEYS if k in env.observation_space.spaces)
-        env = FrameStackKeys(env, frame_stack, exclude=maps)
-    elif frame_stack > 1:
-        env = FrameStackObservation(env, frame_stack, padding_type="reset")
-    return env
-
-
-def newest_frame(env: gym.Env, obs: dict) -> dict:
-    """The current frame of ``env``'s (possibly frame-stacked) observation ``obs``."""
-    if isinstance(env, FrameStackKeys):
-        return env.newest(obs)
-    if isinstance(env, FrameStackObservation):
-        return {k: v[-1] for k, v in obs.items()}
-    return obs
+#: The options that are :func:`make_agent_env`'s keyword arguments, by the same names.
+AGENT_ENV_OPTIONS = (
+    "model_map",
+    "heatmap_crop",
+    "model_weights",
+    "observe_target",
+    "frame_stack",
+    "contact_memory",
+    "task_config",
+    "residual",
+    "residual_blind_base",
+    "contact_offsets",
+    "stack_vectors_only",
+    "hide_joint_velocities",
+    "env_config",
+    "pool_touch",
+    "privileged_critic",
+    "blind_contacts",
+)
 
 
 def default_image_size(args) -> tuple[int, int]:
@@ -313,47 +165,9 @@ def default_image_size(args) -> tuple[int, int]:
 
 
 def env_from_args(args):
-    return make_env(
-        args.task,
-        args.contact,
-        args.image_size,
-        args.model_map,
-        args.heatmap_crop,
-        args.model_weights,
-        args.observe_target,
-        args.frame_stack,
-        args.contact_memory,
-        args.task_config,
-        args.residual,
-        args.residual_blind_base,
-        args.contact_offsets,
-        args.stack_vectors_only,
-        args.hide_joint_velocities,
-        args.env_config,
-        args.pool_touch,
-        args.privileged_critic,
-        args.blind_contacts,
-    )
-
-
-def vector_keys(space: gym.spaces.Dict) -> list[str]:
-    """Observation keys that VecNormalize standardizes (not the heatmap)."""
-    return [k for k, v in space.spaces.items() if k != "contact_heatmap"]
-
-
-def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2, gain: float = 5.0):
-    """Camera image with a full-frame heatmap blended on top (jet colours).
-
-    ``gain`` makes weak predictions visible: probabilities >= 1/gain show at full colour.
-    """
-    img = rgb.astype(np.float32)
-    if heatmap is not None:
-        shown = np.clip(heatmap * gain, 0, 1)
-        colour = cv2.applyColorMap((shown * 255).astype(np.uint8), cv2.COLORMAP_JET)
-        alpha = shown[..., None] * 0.7
-        img = img * (1 - alpha) + colour[..., ::-1].astype(np.float32) * alpha
-    img = img.clip(0, 255).astype(np.uint8)
-    return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    """The agent's env as the parsed options describe it (:func:`make_agent_env`)."""
+    options = {name: getattr(args, name) for name in AGENT_ENV_OPTIONS}
+    return make_agent_env(args.task, args.contact, args.image_size, **options)
 
 
 def evaluate(
@@ -365,58 +179,13 @@ def evaluate(
     deterministic: bool = False,
     seed_base: int = EVAL_SEED_BASE,
 ) -> dict:
-    """The policy on held-out seeds (``seed_base + 1000 x training seed + i``; the
-    validation seeds with ``seed_base=VALIDATION_SEED_BASE``); the first episode is recorded.
-
-    The stochastic policy is what PPO trains; its mean action (``deterministic=True``) can
-    stall where the task needs a search, so both are reported. Its samples are seeded by the
-    episode's seed, so evaluating a saved agent again gives the same result. A recurrent
-    policy carries its LSTM state through each episode and starts every episode from zeros.
-    """
-    venv = DummyVecEnv([lambda: env_from_args(args)])
-    venv = VecNormalize(
-        venv, training=False, norm_reward=False, norm_obs_keys=vector_keys(venv.observation_space)
-    )
-    venv.obs_rms = stats.obs_rms
-    env = venv.envs[0]
+    """:func:`~policies.evaluation.evaluate_policy` on held-out seeds (``seed_base + 1000 x
+    training seed + i``; the validation seeds with ``seed_base=VALIDATION_SEED_BASE``) in
+    the env ``args`` describe; the first episode is recorded."""
     seeds = [seed_base + args.seed * 1000 + i for i in range(episodes)]
-    successes, returns, frames, outcomes = [], [], [], []
-    for i, seed in enumerate(seeds):
-        venv.seed(seed)
-        # The stochastic policy samples from torch's global generator: seeded per episode, a
-        # saved agent's figure is the same at every evaluation and pairs up seed by seed.
-        torch.manual_seed(seed)
-        obs = venv.reset()
-        done, total = False, 0.0
-        state, episode_start = None, np.ones((1,), dtype=bool)
-        outcome = EpisodeOutcome()
-        while not done:
-            if video is not None and i == 0:
-                frames.append(overlay(env.unwrapped.render_depth_rgb(True)[0], _shown(env)))
-            action, state = model.predict(
-                obs, state=state, episode_start=episode_start, deterministic=deterministic
-            )
-            obs, reward, dones, infos = venv.step(action)
-            episode_start = dones
-            total += float(reward[0])
-            done = bool(dones[0])
-            outcome.step(infos[0])
-        successes.append(bool(infos[0].get("is_success", False)))
-        returns.append(total)
-        outcomes.append(outcome.result())
-    venv.close()
-    if video is not None and frames:
-        imageio.mimsave(video, frames, fps=10, macro_block_size=1)
-    return {
-        "episodes": episodes,
-        "success_rate": float(np.mean(successes)),
-        "mean_return": float(np.mean(returns)),
-        "seeds": seeds,
-        # Per seed, so that runs evaluated on the same seeds can be compared pairwise.
-        "successes": successes,
-        # What each episode ended with (policies.outcomes), to read why one failed.
-        "outcomes": outcomes,
-    }
+    return evaluate_policy(
+        model, stats, lambda: env_from_args(args), seeds, video, deterministic=deterministic
+    )
 
 
 def evaluate_both(model, stats: VecNormalize, args, video: Path | None) -> dict:
@@ -428,19 +197,6 @@ def evaluate_both(model, stats: VecNormalize, args, video: Path | None) -> dict:
     result["successes_mean_action"] = mean_action["successes"]
     result["outcomes_mean_action"] = mean_action["outcomes"]
     return result
-
-
-def _shown(env: gym.Env) -> np.ndarray | None:
-    """The full-frame contact map the agent was given this frame, if any."""
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, BlindContacts):
-            return None  # the agent was shown no contact
-        if isinstance(env, Im2ContactObservation):
-            if env.source == "ground_truth":
-                return env._info.get("contact_heatmap")
-            return env.last_probability
-        env = env.env
-    return None
 
 
 def _observation_source(

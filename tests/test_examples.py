@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import re
 import sys
@@ -18,6 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from contact_gym.wrappers import BlindContacts
 from policies import extractors
+from policies.agent_env import make_agent_env, newest_frame
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
@@ -95,7 +97,7 @@ def test_observe_target_is_recorded_and_kept_by_eval_only(tmp_path):
 def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
     """``--frame-stack 3``: every key holds the last 3 frames (the heatmap as 3 CNN
     channels); eval.json records it, ``--eval-only`` takes it and refuses another."""
-    env = train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), frame_stack=3)
+    env = make_agent_env("BookInsertion-v0", "ground_truth", (120, 160), frame_stack=3)
     assert env.observation_space["contact_heatmap"].shape[0] == 3
     assert env.observation_space["proprio"].shape[0] == 3
     obs, _ = env.reset(seed=0)
@@ -118,21 +120,21 @@ def test_frame_stack_is_recorded_and_kept_by_eval_only(tmp_path):
     with pytest.raises(ValueError, match="trained on 3 stacked frames"):
         train_ppo.main(["--eval-only", "--frame-stack", "1", "--no-video", *out])
     with pytest.raises(ValueError, match="frame_stack must be at least 1"):
-        train_ppo.make_env("BookInsertion-v0", "none", (120, 160), frame_stack=0)
+        make_agent_env("BookInsertion-v0", "none", (120, 160), frame_stack=0)
 
 
 def test_stack_vectors_only_is_recorded_kept_by_eval_only_and_needs_a_stack(tmp_path, capsys):
     """``--frame-stack 3 --stack-vectors-only``: the vectors hold 3 frames, the heatmap only
     the current one (one CNN channel), in a fraction of the bytes; recorded, kept and
     checked like the other switches; refused without a stack."""
-    env = train_ppo.make_env(
+    env = make_agent_env(
         "BookInsertion-v0", "ground_truth", (120, 160), frame_stack=3, stack_vectors_only=True
     )
     space = env.observation_space
     assert space["contact_heatmap"].shape == (45, 55) and space["proprio"].shape == (3, 21)
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step(np.ones(3, np.float32))
-    newest = train_ppo.newest_frame(env, obs)
+    newest = newest_frame(env, obs)
     assert newest["proprio"].shape == (21,) and newest["contact_heatmap"].shape == (45, 55)
     env.close()
 
@@ -141,15 +143,15 @@ def test_stack_vectors_only_is_recorded_kept_by_eval_only_and_needs_a_stack(tmp_
             int(np.prod(box.shape)) * box.dtype.itemsize for box in env.observation_space.values()
         )
 
-    every = train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), frame_stack=8)
-    vectors = train_ppo.make_env(
+    every = make_agent_env("BookInsertion-v0", "ground_truth", (120, 160), frame_stack=8)
+    vectors = make_agent_env(
         "BookInsertion-v0", "ground_truth", (120, 160), frame_stack=8, stack_vectors_only=True
     )
     assert frame_bytes(vectors) * 5 < frame_bytes(every)
     every.close()
     vectors.close()
     with pytest.raises(ValueError, match="stack_vectors_only .* needs frame_stack >= 2"):
-        train_ppo.make_env("BookInsertion-v0", "none", (120, 160), stack_vectors_only=True)
+        make_agent_env("BookInsertion-v0", "none", (120, 160), stack_vectors_only=True)
     out = ["--out", str(tmp_path)]
     base = [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     with pytest.raises(SystemExit):
@@ -183,7 +185,7 @@ def test_stack_vectors_only_is_recorded_kept_by_eval_only_and_needs_a_stack(tmp_
 
 
 def test_hide_joint_velocities_is_recorded_and_kept_by_eval_only(tmp_path):
-    env = train_ppo.make_env("BookInsertion-v0", "none", (120, 160), hide_joint_velocities=True)
+    env = make_agent_env("BookInsertion-v0", "none", (120, 160), hide_joint_velocities=True)
     env.reset(seed=0)
     obs, *_ = env.step(np.ones(3, np.float32))
     assert not obs["proprio"][7:14].any() and obs["proprio"][14:17].any()
@@ -206,7 +208,7 @@ def test_hide_joint_velocities_is_recorded_and_kept_by_eval_only(tmp_path):
 def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_contacts(
     tmp_path, capsys
 ):
-    env = train_ppo.make_env(
+    env = make_agent_env(
         "BookInsertion-v0", "ground_truth", (120, 160), contact_memory=True, contact_offsets=True
     )
     assert env.observation_space["contact_memory"].shape == (5, 6)
@@ -215,7 +217,7 @@ def test_contact_memory_and_offsets_are_recorded_kept_by_eval_only_and_need_cont
     env.close()
     for flag in ("contact_memory", "contact_offsets"):
         with pytest.raises(ValueError, match=f"{flag} needs contact observations"):
-            train_ppo.make_env("BookInsertion-v0", "none", (120, 160), **{flag: True})
+            make_agent_env("BookInsertion-v0", "none", (120, 160), **{flag: True})
         with pytest.raises(SystemExit):
             train_ppo.main(
                 ["--contact", "none", f"--{flag.replace('_', '-')}", "--out", str(tmp_path / "x")]
@@ -291,7 +293,7 @@ def test_separate_critic_has_its_own_extractor_on_the_actors_inputs_and_is_kept(
 
 def test_separate_critic_gives_the_recurrent_policy_its_own_extractor_too(tmp_path):
     args = train_ppo.build_parser().parse_args(["--separate-critic", "--recurrent"])
-    venv = DummyVecEnv([lambda: train_ppo.make_env("BookInsertion-v0", "none", (120, 160))])
+    venv = DummyVecEnv([lambda: make_agent_env("BookInsertion-v0", "none", (120, 160))])
     model, venv = train_ppo.new_agent(venv, args, tmp_path)
     policy = model.policy
     assert type(policy).__name__ == "RecurrentMultiInputActorCriticPolicy"
@@ -314,12 +316,12 @@ def test_eval_only_refuses_each_switch_the_agent_was_trained_without(tmp_path):
 
 
 def test_residual_agent_corrects_the_scripted_baseline_and_is_evaluated_so(tmp_path, capsys):
-    env = train_ppo.make_env("BookInsertion-v0", "none", (120, 160), residual=0.1)
+    env = make_agent_env("BookInsertion-v0", "none", (120, 160), residual=0.1)
     assert env.observation_space["base_action"].shape == (3,)
     assert env.action_space.low.tolist() == [-1.0] * 3
     env.close()
     with pytest.raises(ValueError, match="no scripted baseline"):
-        train_ppo.make_env("ContactPanda-v0", "none", (120, 160), residual=0.1)
+        make_agent_env("ContactPanda-v0", "none", (120, 160), residual=0.1)
     for argv in (
         ["--residual", "0"],
         ["--residual", "0.1", "--bc-episodes", "2"],
@@ -394,7 +396,7 @@ def test_task_and_env_config_change_fields_of_the_registered_configs(tmp_path, c
     refuses another task config and evaluates under other sensor noise apart."""
     from contact_gym.envs.book_insertion import gentle_env_config, no_slide_task_config
 
-    env = train_ppo.make_env(
+    env = make_agent_env(
         "BookInsertionNoSlide-v0", "none", (120, 160), task_config={"slide_weight": "0"},
         env_config={"joint_velocity_noise_std": "0.05"},
     )  # fmt: skip
@@ -548,7 +550,7 @@ def test_reactive_teacher_and_pooled_touch_memory(tmp_path, capsys):
             train_ppo.main([*bad, *base, "--out", str(tmp_path / "bad")])
         assert message in capsys.readouterr().err
     with pytest.raises(ValueError, match="pool_touch .* needs it"):
-        train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160), pool_touch=True)
+        make_agent_env("BookInsertion-v0", "ground_truth", (120, 160), pool_touch=True)
     out = ["--out", str(tmp_path)]
     clone = ["--bc-episodes", "2", "--bc-epochs", "1", "--timesteps", "0", "--teacher", "reactive"]
     options = ["--contact-memory", "--pool-touch", "--bc-lr-schedule", "cosine"]
@@ -559,7 +561,7 @@ def test_reactive_teacher_and_pooled_touch_memory(tmp_path, capsys):
     again = train_ppo.main(["--eval-only", *base, *out])
     assert again["pool_touch"] is True
     assert again["successes_mean_action"] == result["successes_mean_action"]
-    env = train_ppo.make_env(
+    env = make_agent_env(
         "BookInsertion-v0", "ground_truth", (120, 160), contact_memory=True, pool_touch=True
     )
     memory = env
@@ -711,7 +713,7 @@ def test_init_from_trains_on_from_a_saved_agent_with_the_same_settings(tmp_path,
 
 
 def _book_env():
-    return train_ppo.make_env("BookInsertion-v0", "ground_truth", (120, 160))
+    return make_agent_env("BookInsertion-v0", "ground_truth", (120, 160))
 
 
 def test_init_from_may_change_the_task_config_while_the_spaces_stay(tmp_path, capsys, monkeypatch):
@@ -834,9 +836,9 @@ def test_eval_only_blind_contacts_blanks_them_and_keeps_the_training_result(
         train_ppo.main(["--eval-only", "--blind-contacts", "--no-video", *none])
     assert not (tmp_path / "none" / "eval_none_blind.json").exists()
     with pytest.raises(ValueError, match="residual's baseline would still read them"):
-        train_ppo.make_env("ToolPoke-v0", "ground_truth", None, residual=0.2, blind_contacts=True)
+        make_agent_env("ToolPoke-v0", "ground_truth", None, residual=0.2, blind_contacts=True)
     with pytest.raises(ValueError, match="contact='none' has none"):
-        train_ppo.make_env("ToolPoke-v0", "none", None, blind_contacts=True)
+        make_agent_env("ToolPoke-v0", "none", None, blind_contacts=True)
 
 
 def test_eval_only_evaluates_as_trained_by_default(tmp_path):
@@ -906,3 +908,11 @@ def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not():
         gap_side_probe.main(["--velocity-noise", "-1"])
     with pytest.raises(SystemExit):
         gap_side_probe.main(["--episodes", "1"])
+
+
+def test_every_agent_env_keyword_is_a_script_option():
+    """A make_agent_env option the script forgot would silently keep its default."""
+    args = train_ppo.with_training_defaults(train_ppo.build_parser().parse_args([]))
+    keywords = set(inspect.signature(make_agent_env).parameters) - {"task", "contact", "image_size"}
+    assert keywords == set(train_ppo.AGENT_ENV_OPTIONS)
+    assert all(hasattr(args, name) for name in train_ppo.AGENT_ENV_OPTIONS)
