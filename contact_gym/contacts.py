@@ -221,9 +221,9 @@ class ContactExtractor:
             inside = in_image(uv, w, h) & (z > 0)
         visible = np.zeros(len(pos), dtype=bool)
         if inside.any():
-            iu = np.clip(np.rint(uv[inside, 0]).astype(int), 0, w - 1)
-            iv = np.clip(np.rint(uv[inside, 1]).astype(int), 0, h - 1)
-            seen = depth_image[iv, iu]
+            # in_image keeps the points whose nearest pixel is in the image: no clipping.
+            pix = np.rint(uv[inside]).astype(int)
+            seen = depth_image[pix[:, 1], pix[:, 0]]
             visible[inside] = (seen > 0) & (seen >= z[inside] - visibility_tol)
         return ContactSet(
             pos_world=pos,
@@ -285,11 +285,12 @@ class ContactExtractor:
         finally:
             m.geom_margin[idx] = saved
         _, pos, normal, partner = self._rows(s, self.tolerance, active_only=False)
-        fresh = ~np.isin(partner, touching_partners)
+        touched = set(touching_partners.tolist())  # a set: np.isin costs ~50 us per call
+        fresh = np.array([p not in touched for p in partner.tolist()], dtype=bool)
         pos, normal, partner = pos[fresh], normal[fresh], partner[fresh]
         # MuJoCo's box-box collider misses some pairs a few 0.1 mm apart; the distance query
         # finds them (one nearest point per pair, as a separated pair has no manifold).
-        seen = set(touching_partners.tolist()) | set(partner.tolist())
+        seen = touched | set(partner.tolist())
         extra_pos, extra_normal, extra_partner = [], [], []
         for held, other in self._partners:
             if other in seen:
@@ -326,9 +327,8 @@ def pixel_map(uv: np.ndarray, height: int, width: int) -> np.ndarray:
     """(H, W) uint8 binary map, 1 at the nearest pixel of each ``(u, v)`` (clipped to the image)."""
     out = np.zeros((height, width), dtype=np.uint8)
     if len(uv):
-        u = np.clip(np.rint(uv[:, 0]).astype(int), 0, width - 1)
-        v = np.clip(np.rint(uv[:, 1]).astype(int), 0, height - 1)
-        out[v, u] = 1
+        pix = np.clip(np.rint(uv).astype(int), 0, (width - 1, height - 1))
+        out[pix[:, 1], pix[:, 0]] = 1
     return out
 
 

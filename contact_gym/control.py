@@ -129,7 +129,8 @@ class ImpedanceController:
         jac[3:] = self._jacr[:, dof]
         # Nullspace projector (I - J^T J^{+T}) with a damped pseudo-inverse J^+. MuJoCo's
         # Cholesky on the 6x6 system: a third of np.linalg.solve's per-call cost at 50 Hz.
-        jjt = np.matmul(jac, jac.T, out=self._jjt)
+        jjt = self._jjt
+        mujoco.mju_mulMatMatT(jjt, jac, jac)
         jjt += self._damping
         mujoco.mju_cholFactor(jjt, 0.0)
         posture_torque = self.cfg.nullspace_stiffness * (self.posture - data.qpos[qpos])
