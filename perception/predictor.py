@@ -169,7 +169,8 @@ class Im2Contact:
         Trained network. With ``fuse`` (default) the predictor runs an eval-mode copy with
         BatchNorm folded into the convolutions (:meth:`Im2ContactNet.fused_for_inference`;
         same outputs, ~20-30 % faster at batch 1 on a CPU); otherwise the network itself,
-        moved to ``device`` and set to eval mode. ``bf16`` also makes it channels-last.
+        moved to ``device`` and set to eval mode; channels-last unless ``channels_last`` is
+        False.
     normalization : Normalization
         The input normalization it was trained with.
     device : str or torch.device
@@ -177,8 +178,14 @@ class Im2Contact:
     threads : int, optional
         ``torch.set_num_threads(threads)`` (process-wide!) when given.
     bf16 : bool
-        Run under ``torch.autocast(dtype=torch.bfloat16)`` with a channels-last model. Off by
-        default: predictions differ from float32 by up to a few 1e-3 in probability.
+        Run under ``torch.autocast(dtype=torch.bfloat16)`` (channels-last whatever
+        ``channels_last`` says). Off by default: predictions differ from float32 by up to a
+        few 1e-3 in probability.
+    channels_last : bool
+        Run the network in channels-last memory format, as training does: in float32 the
+        same outputs (within 1e-9) 10-17 % faster at batch 1 on one thread of an AVX2 CPU
+        (``benchmarks/predictor_latency.py``). With ``fuse=False`` the given network itself
+        is converted.
     flow_source : str or FlowSource, optional
         Used to compute flow from ``prev_depth`` when a flow model gets no ``flow``; a name for
         :func:`perception.flow.make_flow`. Defaults to the one recorded in the checkpoint
@@ -211,6 +218,7 @@ class Im2Contact:
         obj_ref_cache_size: int = 16,
         fuse: bool = True,
         flow_margin: int | None = 24,
+        channels_last: bool = True,
     ) -> None:
         if threads:
             torch.set_num_threads(int(threads))
@@ -218,7 +226,7 @@ class Im2Contact:
         self.bf16 = bool(bf16)
         model = model.to(self.device).eval()
         self.model = model.fused_for_inference() if fuse else model
-        if self.bf16:
+        if self.bf16 or channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.normalization = normalization
         self.train_info = dict(train_info or {})

@@ -81,6 +81,21 @@ def test_checkpoint_round_trip_gives_identical_predictions(setup):
     np.testing.assert_array_equal(in_memory, got)
 
 
+def test_channels_last_gives_the_same_predictions(setup):
+    model, _, _ = setup
+    depth, ee, flow, ref, ref_uv = frames(2)
+    inputs = dict(flow=flow, obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    default = Im2Contact(model, NORM)
+    contiguous = Im2Contact(model, NORM, channels_last=False)
+    conv = next(m for m in default.model.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    conv = next(m for m in contiguous.model.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous()
+    np.testing.assert_allclose(
+        default.predict(depth, ee, **inputs), contiguous.predict(depth, ee, **inputs), atol=1e-6
+    )
+
+
 def test_single_and_batch_predictions_agree(setup):
     _, _, im2c = setup
     depth, ee, flow, ref, ref_uv = frames(3)
