@@ -42,7 +42,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.config_overrides import override_values, parse_overrides, with_overrides
-from perception.predictor import PRETRAINED
+from perception.predictor import PRETRAINED, cpu_has_bf16_units
 from perception.train import write_json
 from policies.agent_env import MAP_KEYS, make_agent_env, newest_frame, vector_keys
 from policies.asymmetric import AsymmetricPolicy
@@ -430,6 +430,9 @@ def evaluate_saved(args, out: Path) -> dict:
         contact=args.contact,
         model_map=model_map,
         model_weights=weights,
+        contact_model_bf16=(
+            cpu_has_bf16_units() if args.contact == "model" and not args.blind_contacts else None
+        ),
         seed=args.seed,
         bf16=args.bf16,
         # The training's compute setting, which its train_seconds were measured with (an
@@ -1272,6 +1275,7 @@ def main(argv: list[str] | None = None) -> dict:
         contact=args.contact,
         model_map=args.model_map if args.contact == "model" else None,
         model_weights=args.model_weights,
+        contact_model_bf16=cpu_has_bf16_units() if args.contact == "model" else None,
         timesteps=args.timesteps,
         n_envs=args.n_envs,
         seed=args.seed,

@@ -20,9 +20,10 @@ its encoding is cached across calls, keyed by its content.
 
 CPU performance: on a machine shared with other jobs, spinning OpenMP threads can make inference
 several times slower; set ``OMP_WAIT_POLICY=PASSIVE`` in the environment (before torch is
-imported) or use ``threads=1``. ``bf16=True`` is ~1.5x faster on CPUs with AVX512-BF16/AMX;
-probabilities then differ from float32 by up to ~1e-2 (max over a 120-frame val set of a
-trained model; mean 5e-6), which changes NMS peaks only near the 0.01 threshold.
+imported) or use ``threads=1``. ``bf16=True`` is ~1.5x faster on CPUs with AVX512-BF16/AMX
+(:func:`cpu_has_bf16_units` tells) and several times slower on those without (AVX2: 89 against
+19 ms); probabilities then differ from float32 by up to ~1e-2 (max over a 120-frame val set of
+a trained model; mean 5e-6), which changes NMS peaks only near the 0.01 threshold.
 """
 
 from __future__ import annotations
@@ -158,6 +159,14 @@ def contacts_from_prob(
         R, t = Tm[:3, :3], Tm[:3, 3]
         out.points_world = (pc - t) @ np.linalg.inv(R).T
     return out
+
+
+def cpu_has_bf16_units() -> bool:
+    """Whether this CPU computes bfloat16 natively (AMX tiles or AVX512-BF16), so that
+    ``bf16=True`` pays off; without them oneDNN emulates it, several times slower than
+    float32. False where torch cannot tell."""
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in checks)
 
 
 class Im2Contact:

@@ -27,7 +27,7 @@ from contact_gym.wrappers import (
     MaskProprio,
     PrivilegedState,
 )
-from perception.predictor import Im2Contact
+from perception.predictor import Im2Contact, cpu_has_bf16_units
 from policies.residual import ResidualAction
 from policies.scripted import (
     SCRIPTED_POLICIES,
@@ -137,8 +137,10 @@ def make_agent_env(
         env = gym.make(task, **configs, **kwargs)
     crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
     if contact == "model" and not blind_contacts:
-        # One thread per env process; bf16 autocast is ~1.5-2x faster on this kind of CPU.
-        predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=True)
+        # One thread per env process; bf16 autocast is ~1.5-2x faster where the CPU has bf16
+        # units and ~4x slower where it emulates them.
+        bf16 = cpu_has_bf16_units()
+        predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=bf16)
         env = Im2ContactObservation(
             env, source="model", predictor=predictor, model_map=model_map, **crop
         )

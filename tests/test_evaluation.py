@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from contact_gym.wrappers import BlindContacts
+from contact_gym.wrappers import BlindContacts, Im2ContactObservation
+from perception.predictor import cpu_has_bf16_units
+from policies import agent_env
 from policies.agent_env import make_agent_env, vector_keys
 from policies.evaluation import evaluate_policy, overlay, shown_contact_map
 
@@ -62,3 +65,26 @@ def test_overlay_colours_only_where_the_heatmap_is():
     mask[4:6, 6:8] = False
     assert (out[mask] == 100).all()
     np.testing.assert_array_equal(overlay(rgb, None, scale=1), rgb)
+
+
+def test_model_contacts_run_in_bf16_only_where_the_cpu_has_bf16_units(monkeypatch):
+    for has_units in (False, True):
+        monkeypatch.setattr(agent_env, "cpu_has_bf16_units", lambda has=has_units: has)
+        env = make_agent_env("BookInsertion-v0", "model", (240, 320))
+        wrapper = env
+        while not isinstance(wrapper, Im2ContactObservation):
+            wrapper = wrapper.env
+        assert wrapper.predictor.bf16 is has_units
+        env.close()
+
+
+def test_cpu_has_bf16_units_reads_torch_and_says_no_where_torch_cannot_tell(monkeypatch):
+    assert isinstance(cpu_has_bf16_units(), bool)
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        monkeypatch.setattr(torch.cpu, name, lambda: False, raising=False)
+    assert cpu_has_bf16_units() is False
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True)
+    assert cpu_has_bf16_units() is True
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        monkeypatch.delattr(torch.cpu, name)
+    assert cpu_has_bf16_units() is False

@@ -18,6 +18,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from contact_gym.wrappers import BlindContacts
+from perception.predictor import cpu_has_bf16_units
 from policies import extractors
 from policies.agent_env import make_agent_env, newest_frame
 
@@ -762,6 +763,8 @@ def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_pat
     )
     saved = json.loads((tmp_path / "eval_model_peaks.json").read_text())
     assert saved["trained_contact"] == "ground_truth" and saved["model_map"] == "peaks"
+    assert saved["contact_model_bf16"] is cpu_has_bf16_units()
+    assert trained["contact_model_bf16"] is None
     assert saved["success_rate"] == swapped["success_rate"] and saved["timesteps"] == 64
     assert json.loads((tmp_path / "eval.json").read_text()) == trained
     # Another checkpoint (here the shipped one by path) is another source, named after it.
