@@ -1098,6 +1098,11 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if args.critic_warmup and args.recurrent:
         parser.error("--critic-warmup holds a feed-forward policy; not with --recurrent")
+    if not 1 <= args.eval_episodes <= 1000:
+        parser.error(
+            "--eval-episodes must be in [1, 1000] (the held-out seeds of one training seed), "
+            f"got {args.eval_episodes}"
+        )
     if args.select_best < 0 or args.select_best > 1000 or args.select_every < 1:
         parser.error(
             "--select-best must be in [0, 1000] (validation seeds of one training seed) and "

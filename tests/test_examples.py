@@ -919,3 +919,13 @@ def test_every_agent_env_keyword_is_a_script_option():
     keywords = set(inspect.signature(make_agent_env).parameters) - {"task", "contact", "image_size"}
     assert keywords == set(train_ppo.AGENT_ENV_OPTIONS)
     assert all(hasattr(args, name) for name in train_ppo.AGENT_ENV_OPTIONS)
+
+
+@pytest.mark.parametrize("episodes", ["0", "1001"])
+def test_eval_episodes_outside_one_training_seeds_held_out_seeds_is_refused(
+    episodes, tmp_path, capsys
+):
+    with pytest.raises(SystemExit):
+        train_ppo.main([*TINY_RUN, "--eval-episodes", episodes, "--out", str(tmp_path)])
+    assert "--eval-episodes must be in [1, 1000]" in capsys.readouterr().err
+    assert not (tmp_path / "model.zip").exists()
