@@ -192,9 +192,9 @@ class Im2Contact:
         few 1e-3 in probability.
     channels_last : bool
         Run the network in channels-last memory format, as training does: in float32 the
-        same outputs (within 1e-9) 10-17 % faster at batch 1 on one thread of an AVX2 CPU
-        (``benchmarks/predictor_latency.py``). With ``fuse=False`` the given network itself
-        is converted.
+        same outputs (to within 1e-6) about 14 % faster at batch 1 on one thread of an AVX2
+        CPU (interleaved calls of the two). With ``fuse=False`` the given network itself is
+        converted.
     flow_source : str or FlowSource, optional
         Used to compute flow from ``prev_depth`` when a flow model gets no ``flow``; a name for
         :func:`perception.flow.make_flow`. Defaults to the one recorded in the checkpoint
