@@ -44,7 +44,13 @@ import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.config_overrides import override_values, parse_overrides, with_overrides
 from perception.predictor import PRETRAINED, cpu_has_bf16_units
 from perception.train import write_json
-from policies.agent_env import MAP_KEYS, make_agent_env, newest_frame, vector_keys
+from policies.agent_env import (
+    MAP_KEYS,
+    default_image_size,
+    make_agent_env,
+    newest_frame,
+    vector_keys,
+)
 from policies.asymmetric import AsymmetricPolicy
 from policies.evaluation import evaluate_policy
 from policies.extractors import ContactFeaturesExtractor, set_bf16
@@ -157,11 +163,12 @@ AGENT_ENV_OPTIONS = (
 )
 
 
-def default_image_size(args) -> tuple[int, int]:
-    """``--image-size`` as given, else 120x160 (240x320 for the model, its input size)."""
+def image_size_from_args(args) -> tuple[int, int]:
+    """``--image-size`` as given, else the contact source's default
+    (:func:`~policies.agent_env.default_image_size`)."""
     if args.image_size is not None:
         return tuple(args.image_size)
-    return (240, 320) if args.contact == "model" else (120, 160)
+    return default_image_size(args.contact)
 
 
 def env_from_args(args):
@@ -348,7 +355,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
         args.model_map = args.model_map or TRAINING_DEFAULTS["model_map"]
     if args.model_weights is None and same_model:
         args.model_weights = trained.get("model_weights")
-    args.image_size = default_image_size(args)
+    args.image_size = image_size_from_args(args)
 
 
 def evaluate_saved(args, out: Path) -> dict:
@@ -1040,7 +1047,7 @@ def with_training_defaults(args: argparse.Namespace) -> argparse.Namespace:
     for key, value in TRAINING_DEFAULTS.items():
         if getattr(args, key) is None:
             setattr(args, key, value)
-    args.image_size = default_image_size(args)
+    args.image_size = image_size_from_args(args)
     args.frame_stack = 1 if args.frame_stack is None else args.frame_stack
     args.task_config = args.task_config or {}
     args.env_config = args.env_config or {}

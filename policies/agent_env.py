@@ -40,6 +40,13 @@ from policies.scripted import (
 MAP_KEYS = ("contact_heatmap",)
 
 
+def default_image_size(contact: str) -> tuple[int, int]:
+    """The camera's (rows, cols) an agent is trained with by default: 240x320 for
+    ``contact="model"`` (the network's input size), else 120x160 (a quarter of the pixels
+    to render; the ground-truth heatmap is drawn at any size)."""
+    return (240, 320) if contact == "model" else (120, 160)
+
+
 def make_agent_env(
     task: str,
     contact: str,

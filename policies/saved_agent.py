@@ -1,0 +1,226 @@
+"""A trained agent of ``examples/train_ppo.py``, loaded from its output directory.
+
+The script saves ``model.zip`` (the SB3 policy), ``vecnormalize.pkl`` (the observation
+statistics it acted on) and ``eval.json`` (its settings and held-out result). :func:`load_agent`
+rebuilds the agent's env from that record (:func:`~policies.agent_env.make_agent_env`), so a
+saved agent can be run, evaluated again or probed from Python with the observations it was
+trained on::
+
+    from policies.saved_agent import load_agent
+    agent = load_agent("outputs/ppo_BookInsertion-v0_ground_truth_seed0")
+    result = agent.evaluate()  # the record's held-out seeds: its success rate again
+    blind = agent.evaluate(blind_contacts=True)  # the same seeds, no contact shown
+    env = agent.make_env()
+    obs, info = env.reset(seed=1)
+    action, _ = agent.predict(obs)
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from sb3_contrib import RecurrentPPO
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from policies.agent_env import default_image_size, make_agent_env
+from policies.evaluation import evaluate_policy
+from policies.extractors import set_bf16
+
+#: The files a training run leaves in its directory, all needed to load it.
+AGENT_FILES = ("model.zip", "vecnormalize.pkl", "eval.json")
+
+#: :func:`make_agent_env`'s options after ``task``, ``contact`` and ``image_size``, read from
+#: the record under the same names.
+_ENV_OPTIONS = tuple(inspect.signature(make_agent_env).parameters)[3:]
+
+
+def _space_mismatch(trained: gym.Space, given: gym.Space) -> str | None:
+    """What differs between two observation spaces, or None if they are equal."""
+    if isinstance(trained, gym.spaces.Dict) and isinstance(given, gym.spaces.Dict):
+        missing = sorted(set(trained.spaces) - set(given.spaces))
+        extra = sorted(set(given.spaces) - set(trained.spaces))
+        shapes = [
+            f"{key} {given[key].shape} instead of {trained[key].shape}"
+            for key in trained.spaces
+            if key in given.spaces and given[key].shape != trained[key].shape
+        ]
+        parts = [f"lacks {missing}"] * bool(missing) + [f"adds {extra}"] * bool(extra) + shapes
+        return "; ".join(parts) or None
+    return None if trained == given else f"{given} instead of {trained}"
+
+
+def env_options(record: dict[str, Any]) -> dict[str, Any]:
+    """:func:`make_agent_env`'s arguments that rebuild the env a training record describes
+    (its ``eval.json``); the options it lacks (older records) take their defaults."""
+    options = {key: record[key] for key in _ENV_OPTIONS if record.get(key) is not None}
+    if "heatmap_crop" in options:
+        options["heatmap_crop"] = tuple(options["heatmap_crop"])
+    image_size = record.get("image_size")
+    return {
+        "task": record["task"],
+        "contact": record["contact"],
+        "image_size": tuple(image_size) if image_size else default_image_size(record["contact"]),
+        **options,
+    }
+
+
+@dataclass
+class SavedAgent:
+    """A loaded agent: its policy, observation statistics and training record.
+
+    Attributes
+    ----------
+    directory : Path
+        Where it was loaded from.
+    model : PPO or RecurrentPPO
+        The policy (on the CPU).
+    normalization : VecNormalize
+        The training's observation statistics (frozen: ``training=False``); the policy acts
+        on observations normalized by them.
+    record : dict
+        Its ``eval.json``: the settings it was trained with and its held-out result.
+    """
+
+    directory: Path
+    model: PPO | RecurrentPPO
+    normalization: VecNormalize
+    record: dict[str, Any]
+
+    @property
+    def task(self) -> str:
+        """The registered task id it was trained on."""
+        return self.record["task"]
+
+    @property
+    def contact(self) -> str:
+        """The contact source it was trained with (``none``, ``ground_truth``, ``model``)."""
+        return self.record["contact"]
+
+    def env_options(self) -> dict[str, Any]:
+        """:func:`make_agent_env`'s arguments that rebuild the training's env."""
+        return env_options(self.record)
+
+    def make_env(self, **changes: Any) -> gym.Env:
+        """The agent's env as it was trained (:meth:`env_options`), with ``changes`` to
+        :func:`make_agent_env`'s arguments (e.g. ``contact="model"`` to feed a ground-truth
+        agent the model's contacts, ``blind_contacts=True``, or an ``env_config`` with other
+        sensor noise).
+
+        Raises
+        ------
+        ValueError
+            An unknown argument, or changes that give the agent other observations than
+            it was trained on (their keys or shapes), which its policy cannot read.
+        """
+        unknown = sorted(set(changes) - {"task", "contact", "image_size", *_ENV_OPTIONS})
+        if unknown:
+            raise ValueError(
+                f"unknown make_agent_env arguments {unknown}; known: task, contact, "
+                f"image_size, {', '.join(_ENV_OPTIONS)}"
+            )
+        env = make_agent_env(**{**env_options(self.record), **changes})
+        mismatch = _space_mismatch(self.model.observation_space, env.observation_space)
+        if mismatch is not None:
+            env.close()
+            raise ValueError(
+                f"{changes} gives the agent in {self.directory} other observations than it "
+                f"was trained on: the env's observation space {mismatch}"
+            )
+        return env
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        """The policy's action for one observation of :meth:`make_env`'s env (not
+        normalized: the training's statistics are applied here).
+
+        ``state`` and ``episode_start`` carry a recurrent policy's LSTM state (as SB3's
+        ``predict``); ``deterministic`` gives the mean action. Returns the action, in
+        [-1, 1] per axis as the env takes it, and the next state.
+        """
+        batch = {key: np.asarray(value)[None] for key, value in observation.items()}
+        normalized = self.normalization.normalize_obs(batch)
+        if episode_start is None:
+            episode_start = np.array([state is None])
+        action, state = self.model.predict(
+            normalized, state=state, episode_start=episode_start, deterministic=deterministic
+        )
+        return action[0], state
+
+    def evaluate(
+        self,
+        seeds: Sequence[int] | None = None,
+        video: str | Path | None = None,
+        deterministic: bool = False,
+        **changes: Any,
+    ) -> dict:
+        """:func:`~policies.evaluation.evaluate_policy` in :meth:`make_env`'s env (with
+        ``changes``); ``seeds`` default to the record's held-out seeds, on which the result
+        is the record's own when nothing is changed (the policy's samples are seeded per
+        episode)."""
+        seeds = self.record.get("seeds") if seeds is None else seeds
+        if not seeds:
+            raise ValueError(f"no seeds given and {self.directory / 'eval.json'} records none")
+        self.make_env(**changes).close()  # refuse other observations before any episode
+        return evaluate_policy(
+            self.model,
+            self.normalization,
+            lambda: self.make_env(**changes),
+            seeds,
+            None if video is None else Path(video),
+            deterministic=deterministic,
+        )
+
+
+def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
+    """Load the agent ``examples/train_ppo.py`` saved in ``directory``.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The training's ``--out``: it holds ``model.zip``, ``vecnormalize.pkl`` and
+        ``eval.json``.
+    bf16 : bool
+        Run the heatmap CNN under bfloat16 autocast (a compute setting; fast only on CPUs
+        with bfloat16 units).
+
+    Raises
+    ------
+    FileNotFoundError
+        The directory or one of its files is missing.
+    ValueError
+        ``eval.json`` does not say which task and contact source the agent was trained on.
+    """
+    directory = Path(directory)
+    missing = [name for name in AGENT_FILES if not (directory / name).is_file()]
+    if missing:
+        raise FileNotFoundError(
+            f"{directory} is not a saved agent: it lacks {', '.join(missing)} (the files "
+            "examples/train_ppo.py writes to its --out)"
+        )
+    record = json.loads((directory / "eval.json").read_text())
+    absent = [key for key in ("task", "contact") if key not in record]
+    if absent:
+        raise ValueError(f"{directory / 'eval.json'} does not record {absent}")
+    algorithm = RecurrentPPO if record.get("recurrent") else PPO
+    model = algorithm.load(directory / "model.zip", device="cpu")
+    set_bf16(model.policy, bf16)
+    # Loading against the rebuilt env checks that it gives the saved statistics' spaces.
+    venv = DummyVecEnv([lambda: make_agent_env(**env_options(record))])
+    normalization = VecNormalize.load(str(directory / "vecnormalize.pkl"), venv)
+    venv.close()
+    normalization.training = False
+    normalization.norm_reward = False
+    return SavedAgent(directory, model, normalization, record)
