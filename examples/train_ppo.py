@@ -45,6 +45,7 @@ from contact_gym.config_overrides import override_values, parse_overrides, with_
 from perception.predictor import PRETRAINED, cpu_has_bf16_units
 from perception.train import write_json
 from policies.agent_env import (
+    AGENT_ENV_OPTIONS,
     MAP_KEYS,
     default_image_size,
     make_agent_env,
@@ -140,27 +141,6 @@ SWITCH_SETTINGS = {
     "privileged_critic": "with a critic that sees only what the actor sees",
     "separate_critic": "with one features extractor shared by the actor and the critic",
 }
-
-
-#: The options that are :func:`make_agent_env`'s keyword arguments, by the same names.
-AGENT_ENV_OPTIONS = (
-    "model_map",
-    "heatmap_crop",
-    "model_weights",
-    "observe_target",
-    "frame_stack",
-    "contact_memory",
-    "task_config",
-    "residual",
-    "residual_blind_base",
-    "contact_offsets",
-    "stack_vectors_only",
-    "hide_joint_velocities",
-    "env_config",
-    "pool_touch",
-    "privileged_critic",
-    "blind_contacts",
-)
 
 
 def image_size_from_args(args) -> tuple[int, int]:

@@ -12,6 +12,8 @@ observations::
 
 from __future__ import annotations
 
+import inspect
+
 import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import FrameStackObservation, RescaleAction
@@ -189,6 +191,11 @@ def make_agent_env(
     return env
 
 
+#: :func:`make_agent_env`'s options after ``task``, ``contact`` and ``image_size``: the
+#: names ``examples/train_ppo.py`` passes its options by and ``eval.json`` records them under.
+AGENT_ENV_OPTIONS = tuple(inspect.signature(make_agent_env).parameters)[3:]
+
+
 def newest_frame(env: gym.Env, obs: dict) -> dict:
     """The current frame of ``env``'s (possibly frame-stacked) observation ``obs``."""
     if isinstance(env, FrameStackKeys):
@@ -200,4 +207,4 @@ def newest_frame(env: gym.Env, obs: dict) -> dict:
 
 def vector_keys(space: gym.spaces.Dict) -> list[str]:
     """Observation keys that VecNormalize standardizes (not the heatmap)."""
-    return [k for k, v in space.spaces.items() if k != "contact_heatmap"]
+    return [k for k in space.spaces if k not in MAP_KEYS]

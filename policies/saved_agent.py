@@ -17,7 +17,6 @@ trained on::
 
 from __future__ import annotations
 
-import inspect
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,16 +29,12 @@ from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from policies.agent_env import default_image_size, make_agent_env
+from policies.agent_env import AGENT_ENV_OPTIONS, default_image_size, make_agent_env
 from policies.evaluation import evaluate_policy
 from policies.extractors import set_bf16
 
 #: The files a training run leaves in its directory, all needed to load it.
 AGENT_FILES = ("model.zip", "vecnormalize.pkl", "eval.json")
-
-#: :func:`make_agent_env`'s options after ``task``, ``contact`` and ``image_size``, read from
-#: the record under the same names.
-_ENV_OPTIONS = tuple(inspect.signature(make_agent_env).parameters)[3:]
 
 
 def _space_mismatch(trained: gym.Space, given: gym.Space) -> str | None:
@@ -60,7 +55,7 @@ def _space_mismatch(trained: gym.Space, given: gym.Space) -> str | None:
 def env_options(record: dict[str, Any]) -> dict[str, Any]:
     """:func:`make_agent_env`'s arguments that rebuild the env a training record describes
     (its ``eval.json``); the options it lacks (older records) take their defaults."""
-    options = {key: record[key] for key in _ENV_OPTIONS if record.get(key) is not None}
+    options = {key: record[key] for key in AGENT_ENV_OPTIONS if record.get(key) is not None}
     if "heatmap_crop" in options:
         options["heatmap_crop"] = tuple(options["heatmap_crop"])
     image_size = record.get("image_size")
@@ -120,11 +115,11 @@ class SavedAgent:
             An unknown argument, or changes that give the agent other observations than
             it was trained on (their keys or shapes), which its policy cannot read.
         """
-        unknown = sorted(set(changes) - {"task", "contact", "image_size", *_ENV_OPTIONS})
+        unknown = sorted(set(changes) - {"task", "contact", "image_size", *AGENT_ENV_OPTIONS})
         if unknown:
             raise ValueError(
                 f"unknown make_agent_env arguments {unknown}; known: task, contact, "
-                f"image_size, {', '.join(_ENV_OPTIONS)}"
+                f"image_size, {', '.join(AGENT_ENV_OPTIONS)}"
             )
         env = make_agent_env(**{**env_options(self.record), **changes})
         mismatch = _space_mismatch(self.model.observation_space, env.observation_space)
@@ -169,11 +164,11 @@ class SavedAgent:
         """:func:`~policies.evaluation.evaluate_policy` in :meth:`make_env`'s env (with
         ``changes``); ``seeds`` default to the record's held-out seeds, on which the result
         is the record's own when nothing is changed (the policy's samples are seeded per
-        episode)."""
+        episode). Changes that give other observations are refused (:meth:`make_env`) when
+        the evaluation builds its env, before any episode."""
         seeds = self.record.get("seeds") if seeds is None else seeds
         if not seeds:
             raise ValueError(f"no seeds given and {self.directory / 'eval.json'} records none")
-        self.make_env(**changes).close()  # refuse other observations before any episode
         return evaluate_policy(
             self.model,
             self.normalization,
