@@ -303,15 +303,12 @@ class SceneRenderer:
             self._draw(data, camera_id, groups, segment=True)
             mujoco.mjr_readPixels(None, self._depth, self._rect, self._context)
         out_rgb = np.flipud(self._rgb).copy() if rgb else None
-        out_depth = None
-        if depth:
-            out_depth = self._linearize(np.flipud(self._depth))
-            if max_depth is not None:
-                out_depth[out_depth > max_depth] = 0.0
+        out_depth = self._linearize(np.flipud(self._depth), max_depth) if depth else None
         return out_rgb, out_depth
 
-    def _linearize(self, zbuf: np.ndarray) -> np.ndarray:
-        """Reversed-z buffer values to metric depth along the optical axis (0 = no return)."""
+    def _linearize(self, zbuf: np.ndarray, max_depth: float | None = None) -> np.ndarray:
+        """Reversed-z buffer values to metric depth along the optical axis (0 = no return,
+        or beyond ``max_depth``)."""
         extent = self.model.stat.extent
         near = np.float32(self.model.vis.map.znear * extent)
         far = np.float32(self.model.vis.map.zfar * extent)
@@ -319,8 +316,15 @@ class SceneRenderer:
         c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
         d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
         # float64 for the division: the hyperbolic mapping loses precision in float32.
-        depth = (d / (zbuf.astype(np.float64) + c)).astype(np.float32)
-        depth[zbuf <= 0.0] = 0.0  # reversed z: 0 is the far plane, i.e. nothing was hit
+        # In place: a fresh 0.6 MB array per operation costs more than the arithmetic.
+        metric = zbuf.astype(np.float64)
+        metric += c
+        np.divide(d, metric, out=metric)
+        depth = metric.astype(np.float32)
+        no_return = zbuf <= 0.0  # reversed z: 0 is the far plane, i.e. nothing was hit
+        if max_depth is not None:
+            no_return |= depth > max_depth
+        np.copyto(depth, 0.0, where=no_return)
         return depth
 
     def render_segmentation(

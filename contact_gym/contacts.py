@@ -168,6 +168,79 @@ def _collision_partners(model: mujoco.MjModel, held_geoms: np.ndarray) -> list[t
     return pairs
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+# Shared empty results of the no-contact fast paths; read-only, and empty besides, so no
+# caller can change what the next frame gets.
+_NO_ROWS = (
+    _read_only(np.zeros(0, int)),
+    _read_only(np.zeros((0, 3))),
+    _read_only(np.zeros((0, 3))),
+    _read_only(np.zeros(0, int)),
+)
+_NO_FORCE = _read_only(np.zeros(0))
+
+
+class _PairBounds:
+    """Lower bounds on the separation of (held geom, partner geom) pairs (<= 0 for pairs
+    that may overlap: penetration depths are not bounded).
+
+    Each geom lies in its bounding box (``geom_aabb``: centre and half-sizes in the geom's
+    frame; the box itself for a box geom). A separating-axis test on the six face normals
+    of the two boxes bounds their distance, so the geoms' distance, from below; a plane
+    partner is a half-space, whose only axis is its normal. Vectorized over the pairs: a
+    few numpy calls, where collision detection would cost tens of microseconds.
+    """
+
+    def __init__(self, model: mujoco.MjModel, pairs: list[tuple[int, int]]):
+        pairs_arr = np.array(pairs, int).reshape(-1, 2)
+        self.held, self.other = pairs_arr[:, 0], pairs_arr[:, 1]
+        self.is_plane = model.geom_type[self.other] == mujoco.mjtGeom.mjGEOM_PLANE
+        self.any_plane = bool(self.is_plane.any())
+        aabb = model.geom_aabb
+        self.held_centre, self.held_half = aabb[self.held, :3], aabb[self.held, 3:]
+        # MuJoCo's box for a plane is the half-space below it, 1e10 m across: at that size
+        # the arithmetic would lose micrometres, so a plane keeps only its origin (exact).
+        plane = self.is_plane[:, None]
+        self.other_centre = np.where(plane, 0.0, aabb[self.other, :3])
+        self.other_half = np.where(plane, 0.0, aabb[self.other, 3:])
+        # Primitive geoms' boxes are centred on their frames; only meshes' may be off it.
+        self.off_centre = bool(self.held_centre.any() or self.other_centre.any())
+
+    def lower_bound(self, data: mujoco.MjData) -> np.ndarray:
+        """(P,) lower bounds, m, at the poses of ``data`` (after ``mj_kinematics``)."""
+        # matmul, not einsum: on arrays this small einsum's setup costs 5x the arithmetic.
+        rot_h = data.geom_xmat[self.held].reshape(-1, 3, 3)  # columns: the geom's axes
+        rot_o = data.geom_xmat[self.other].reshape(-1, 3, 3)
+        between = data.geom_xpos[self.other] - data.geom_xpos[self.held]
+        if self.off_centre:
+            between += (rot_o @ self.other_centre[:, :, None])[..., 0]
+            between -= (rot_h @ self.held_centre[:, :, None])[..., 0]
+        between = between[:, None, :]
+        cross = np.abs(rot_h.transpose(0, 2, 1) @ rot_o)  # |axis_h_i . axis_o_k|
+        # On axis L the boxes reach |between . L| apart less their half-widths along L.
+        in_held = (between @ rot_h)[:, 0]
+        in_other = (between @ rot_o)[:, 0]
+        reach_h_on_o = (self.held_half[:, None, :] @ cross)[:, 0]
+        reach_o_on_h = (cross @ self.other_half[:, :, None])[..., 0]
+        gaps = np.concatenate(
+            [
+                np.abs(in_held) - self.held_half - reach_o_on_h,
+                np.abs(in_other) - self.other_half - reach_h_on_o,
+            ],
+            axis=1,
+        )
+        bound = gaps.max(axis=1)
+        if self.any_plane:
+            # A plane bounds the half-space below it: only its normal separates, signed.
+            above_plane = -in_other[:, 2] - reach_h_on_o[:, 2]
+            bound = np.where(self.is_plane, above_plane, bound)
+        return bound
+
+
 class ContactExtractor:
     """Pulls the held object's extrinsic contacts out of ``mjData`` each frame."""
 
@@ -192,6 +265,7 @@ class ContactExtractor:
         self._force = np.zeros(6)
         self._scratch = mujoco.MjData(model) if self.tolerance > 0 else None
         self._partners = _collision_partners(model, self.held_geoms) if self._scratch else []
+        self._bounds = _PairBounds(model, self._partners)
         self._fromto = np.zeros(6)
 
     def extract(
@@ -207,11 +281,12 @@ class ContactExtractor:
         parts = [touching]
         if self._scratch is not None:
             parts.append(self._near(data, touching_partners=touching[2]))
+        parts = [part for part in parts if len(part[0])]
+        if not parts:  # most frames: nothing to concatenate or project
+            return ContactSet.empty()
         pos, normal, partner_geom, f_n, f_t = (
             np.concatenate([part[i] for part in parts]) for i in range(5)
         )
-        if pos.shape[0] == 0:
-            return ContactSet.empty()
         uv, z = project(pos, K, T_cam_world)
         if depth_image is None:
             h = w = 0
@@ -245,6 +320,8 @@ class ContactExtractor:
         con = data.contact
         geom = con.geom[:n]
         is_held = self.held[geom]
+        if not is_held.any():  # most frames: the held object is near nothing
+            return _NO_ROWS
         keep = (is_held[:, 0] ^ is_held[:, 1]) & (con.dist[:n] <= max_dist)
         if active_only:
             keep &= con.efc_address[:n] >= 0
@@ -259,6 +336,8 @@ class ContactExtractor:
     def _touching(self, data: mujoco.MjData) -> tuple:
         """Active contacts of the stepped ``data``, with their forces."""
         rows, pos, normal, partner = self._rows(data, self.gap, active_only=True)
+        if rows.size == 0:
+            return pos, normal, partner, _NO_FORCE, _NO_FORCE
         f_n = np.empty(rows.size)
         f_t = np.empty(rows.size)
         for k, i in enumerate(rows):
@@ -277,10 +356,15 @@ class ContactExtractor:
         s.qpos[:] = data.qpos
         s.mocap_pos[:] = data.mocap_pos
         s.mocap_quat[:] = data.mocap_quat
+        mujoco.mj_kinematics(m, s)
+        # Most frames the held object is farther than the tolerance from every partner; a
+        # bound on each pair's distance, cheaper than collision detection, shows it.
+        maybe = np.flatnonzero(self._bounds.lower_bound(s) < self.tolerance)
+        if maybe.size == 0:
+            return _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[3], _NO_FORCE, _NO_FORCE
         saved = m.geom_margin[idx].copy()
         try:
             m.geom_margin[idx] = self.tolerance
-            mujoco.mj_kinematics(m, s)
             mujoco.mj_collision(m, s)
         finally:
             m.geom_margin[idx] = saved
@@ -292,7 +376,8 @@ class ContactExtractor:
         # finds them (one nearest point per pair, as a separated pair has no manifold).
         seen = touched | set(partner.tolist())
         extra_pos, extra_normal, extra_partner = [], [], []
-        for held, other in self._partners:
+        for k in maybe.tolist():  # no distance query for the pairs the bound rules out
+            held, other = self._partners[k]
             if other in seen:
                 continue
             dist = mujoco.mj_geomDistance(m, s, held, other, self.tolerance, self._fromto)
@@ -310,6 +395,8 @@ class ContactExtractor:
             pos = np.concatenate([pos, np.array(extra_pos)])
             normal = np.concatenate([normal, np.array(extra_normal)])
             partner = np.concatenate([partner, np.array(extra_partner, int)])
+        if len(partner) == 0:
+            return _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[3], _NO_FORCE, _NO_FORCE
         zeros = np.zeros(len(partner))
         return pos, normal, partner, zeros, zeros
 
@@ -347,10 +434,10 @@ def heatmap(binary_map: np.ndarray, sigma: float) -> np.ndarray:
     if sigma <= 0:
         return binary_map.astype(np.float32)
     out = np.zeros(binary_map.shape, np.float32)
+    if not np.count_nonzero(binary_map):  # most frames: skip the blur (4x cheaper than any())
+        return out
     # Row and column reductions, not np.nonzero: 20x cheaper on a whole frame.
     rows = np.flatnonzero(binary_map.any(axis=1))
-    if rows.size == 0:  # most frames: skip the blur
-        return out
     cols = np.flatnonzero(binary_map[rows[0] : rows[-1] + 1].any(axis=0))
     # Blur only the window the contacts' kernels reach (OpenCV's float kernel for sigma
     # spans 4 sigma on each side): the same values as blurring the whole frame, where the

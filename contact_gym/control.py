@@ -100,12 +100,17 @@ class ImpedanceController:
         self.model, self.index, self.cfg = model, index, cfg
         self.target_mocap = target_mocap
         self.posture = robot.HOME_QPOS.copy() if posture is None else np.asarray(posture, float)
-        self._jacp = np.zeros((3, model.nv))
-        self._jacr = np.zeros((3, model.nv))
-        self._jac = np.zeros((6, len(index.dof)))
+        # Work arrays, reused every tick: at 50 Hz allocating them costs more than the maths.
+        self._jac_full = np.zeros((6, model.nv))  # rows 0-2 positional, 3-5 rotational
+        n = len(index.dof)
+        self._jac = np.zeros((6, n))
         self._jjt = np.zeros((6, 6))
         self._damping = 1e-4 * np.eye(6)
         self._jjt_inv_jp = np.zeros(6)
+        self._jp = np.zeros(6)
+        self._coriolis = np.zeros(n)
+        self._posture_torque = np.zeros(n)
+        self._tau = np.zeros(n)
         # Contiguous index ranges as slices: cheaper than fancy indexing at 50 Hz.
         self._dof = _as_slice(index.dof)
         self._qpos = _as_slice(index.qpos)
@@ -121,22 +126,26 @@ class ImpedanceController:
 
     def tick(self, data: mujoco.MjData) -> None:
         """Update the joint torques that MuJoCo's actuators do not compute themselves."""
-        dof, qpos = self._dof, self._qpos
-        coriolis = data.qfrc_bias[dof] - data.qfrc_gravcomp[dof]
-        mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.index.ee_site)
-        jac = self._jac
-        jac[:3] = self._jacp[:, dof]
-        jac[3:] = self._jacr[:, dof]
+        dof, jac, full = self._dof, self._jac, self._jac_full
+        coriolis = np.subtract(data.qfrc_bias[dof], data.qfrc_gravcomp[dof], out=self._coriolis)
+        mujoco.mj_jacSite(self.model, data, full[:3], full[3:], self.index.ee_site)
+        jac[:] = full[:, dof]
         # Nullspace projector (I - J^T J^{+T}) with a damped pseudo-inverse J^+. MuJoCo's
         # Cholesky on the 6x6 system: a third of np.linalg.solve's per-call cost at 50 Hz.
         jjt = self._jjt
         mujoco.mju_mulMatMatT(jjt, jac, jac)
         jjt += self._damping
         mujoco.mju_cholFactor(jjt, 0.0)
-        posture_torque = self.cfg.nullspace_stiffness * (self.posture - data.qpos[qpos])
-        mujoco.mju_cholSolve(self._jjt_inv_jp, jjt, jac @ posture_torque)
-        tau_null = posture_torque - jac.T @ self._jjt_inv_jp
-        data.ctrl[self._torque_ctrl] = coriolis + tau_null
+        posture_torque = np.subtract(self.posture, data.qpos[self._qpos], out=self._posture_torque)
+        posture_torque *= self.cfg.nullspace_stiffness
+        mujoco.mju_cholSolve(self._jjt_inv_jp, jjt, np.matmul(jac, posture_torque, out=self._jp))
+        tau_null = np.subtract(
+            posture_torque, np.matmul(jac.T, self._jjt_inv_jp, out=self._tau), out=self._tau
+        )
+        if isinstance(self._torque_ctrl, slice):  # a view: write into it
+            np.add(coriolis, tau_null, out=data.ctrl[self._torque_ctrl])
+        else:
+            data.ctrl[self._torque_ctrl] = coriolis + tau_null
 
 
 @dataclass

@@ -132,3 +132,103 @@ def test_tolerance_changes_labels_not_physics():
         assert len(b) >= len(a)
         added += (len(b) > 0) and (len(a) == 0)
     assert added > 0, "the seed should have frames where the object hovers within 1 mm"
+
+
+_SHAPES_XML = """
+<mujoco>
+  <asset>
+    <mesh name="wedge" vertex="0 0 0  0.08 0 0  0 0.05 0  0 0 0.03  0.08 0 0.03  0 0.05 0.03"/>
+  </asset>
+  <worldbody>
+    <geom name="plane" type="plane" size="1 1 0.1" pos="0 0 -0.1" euler="5 -3 0"/>
+    {bodies}
+  </worldbody>
+</mujoco>
+"""
+_SHAPES = {
+    "box": 'type="box" size="0.1 0.02 0.01"',
+    "cylinder": 'type="cylinder" size="0.03 0.06" pos="0.01 0 0"',
+    "capsule": 'type="capsule" size="0.02 0.05"',
+    "ellipsoid": 'type="ellipsoid" size="0.06 0.02 0.03"',
+    "sphere": 'type="sphere" size="0.04"',
+    "mesh": 'type="mesh" mesh="wedge"',
+}
+
+
+def test_pair_bound_never_exceeds_the_true_distance():
+    """The bound that lets most frames skip collision detection bounds the separation from
+    below: for random poses of each shape against each other and a tilted plane it never
+    exceeds ``mj_geomDistance``'s distance (or 0 where the two overlap: penetration depths
+    are not bounded, and need not be, as a bound <= 0 never rules a pair out), and it rules
+    out most pairs that are more than a few centimetres apart."""
+    bodies = "".join(
+        f'<body name="{name}"><freejoint/><geom name="{name}" {attrs}/></body>'
+        for name, attrs in _SHAPES.items()
+    )
+    model = mujoco.MjModel.from_xml_string(_SHAPES_XML.format(bodies=bodies))
+    data = mujoco.MjData(model)
+    ids = [model.geom(name).id for name in ("plane", *_SHAPES)]
+    pairs = [(a, b) for a in ids[1:] for b in ids if b != a]
+    bounds = con._PairBounds(model, pairs)
+    # Without the mesh every box is centred on its geom's frame: the bound's shorter path.
+    mesh = model.geom("mesh").id
+    primitive = [k for k, pair in enumerate(pairs) if mesh not in pair]
+    primitive_bounds = con._PairBounds(model, [pairs[k] for k in primitive])
+    assert bounds.off_centre and not primitive_bounds.off_centre
+    rng = np.random.default_rng(0)
+    fromto = np.zeros(6)
+    far, ruled_out = 0, 0
+    for _ in range(200):
+        for body in range(len(_SHAPES)):
+            quat = rng.normal(size=4)
+            data.qpos[7 * body : 7 * body + 7] = [*rng.uniform(-0.15, 0.15, 3), *quat]
+            data.qpos[7 * body + 3 : 7 * body + 7] /= np.linalg.norm(quat)
+        mujoco.mj_kinematics(model, data)
+        bound = bounds.lower_bound(data)
+        np.testing.assert_allclose(primitive_bounds.lower_bound(data), bound[primitive])
+        for k, (a, b) in enumerate(pairs):
+            dist = mujoco.mj_geomDistance(model, data, a, b, 10.0, fromto)
+            assert bound[k] <= max(dist, 0.0) + 1e-9, (model.geom(a).name, model.geom(b).name)
+            far += dist > 0.03
+            ruled_out += dist > 0.03 and bound[k] > 0.001
+    assert far > 500 and ruled_out > 0.9 * far
+
+
+def test_skipping_collision_detection_changes_no_contacts(monkeypatch):
+    """Frames of a contact-rich scripted book insertion and of OU exploration give the same
+    contacts whether or not the pair bound may skip collision detection."""
+    from contact_gym.envs.book_insertion import BookInsertionEnv
+    from policies.scripted import BookInsertionPolicy
+
+    def contacts_both_ways(env, info):
+        ex = env.extractor
+        depth = env.render_depth_rgb(False)[1]
+        args = (env.data, env.K, env.T_cam_world, depth, env.cfg.visibility_tol)
+        fast = ex.extract(*args)
+        with monkeypatch.context() as patch:
+            patch.setattr(ex._bounds, "lower_bound", lambda d: np.full(len(ex._bounds.held), -1.0))
+            slow = ex.extract(*args)
+        assert fast == slow
+        assert fast == info["contacts"]
+        return len(fast) > 0
+
+    env = BookInsertionEnv(width=80, height=60)
+    policy = BookInsertionPolicy.for_env(env)
+    obs, info = env.reset(seed=5)
+    policy.reset()
+    book_frames = []
+    for _ in range(40):
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        book_frames.append(contacts_both_ways(env, info))
+        if terminated or truncated:
+            break
+    env.close()
+    assert sum(book_frames) >= 5, "the insertion should touch the row"
+
+    env = ContactPandaEnv(width=80, height=60, env_config=EnvConfig(action_mode="tick"))
+    obs, info = env.reset(seed=3001)
+    ou = OUExplorationPolicy(seed=1)
+    ou.reset(obs["proprio"][PROPRIO_SLICES["ee_pos"]])
+    ou_frames = [contacts_both_ways(env, env.step(ou.act(env))[4]) for _ in range(60)]
+    env.close()
+    assert 0 < sum(ou_frames) < len(ou_frames)

@@ -275,6 +275,9 @@ class ContactPandaEnv(gym.Env):
         self._add_episode_fixtures(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        # Views into mjData, made once: they see what each step writes.
+        self._instability_counts = self.data.warning.number[_INSTABILITY_WARNINGS]
+        self._qacc = self.data.qacc
         self.sample = sample
         self.index = robot.RobotIndex.from_model(self.model)
         self.info_ids = scene.scene_info(self.model, len(sample.objects), cam.CAMERA_NAME)
@@ -377,11 +380,10 @@ class ContactPandaEnv(gym.Env):
     def _advance_tick(self) -> bool:
         """One control tick; False if the physics diverged (MuJoCo then resets mjData)."""
         self.controller.tick(self.data)
-        # A view, so it sees the counts the step raises; tolist() is cheaper than a sum.
-        warnings = self.data.warning.number[_INSTABILITY_WARNINGS]
+        warnings = self._instability_counts  # tolist() is cheaper than a sum
         warnings_before = warnings.tolist()
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
-        diverged = warnings.tolist() != warnings_before or not np.isfinite(self.data.qacc).all()
+        diverged = warnings.tolist() != warnings_before or not np.isfinite(self._qacc).all()
         return not diverged
 
     def _check_action(self, action) -> np.ndarray:
@@ -405,11 +407,10 @@ class ContactPandaEnv(gym.Env):
         saved = self._save_state()
         low, high = self._target_low, self._target_high
         diverged = False
+        target = self.controller.target_pos(self.data)
         for delta in deltas:
             # minimum/maximum: np.clip's dispatch costs more than the clipping at 50 Hz.
-            target = np.minimum(
-                np.maximum(self.controller.target_pos(self.data) + delta, low), high
-            )
+            target = np.minimum(np.maximum(target + delta, low), high)
             self.controller.set_target(self.data, target)
             if not self._advance_tick():
                 diverged = True
