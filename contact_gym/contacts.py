@@ -22,7 +22,9 @@ with the held geom's margin raised to the tolerance: the simulated physics never
 margin (a margin moves where MuJoCo's contact force starts, so it is not set on the model
 that is stepped), near contacts have the full contact manifold of the pair (a box lying
 flat reports its corners either way), and their force is 0. The box-box collider misses some
-pairs a few 0.1 mm apart; those get one nearest point from ``mj_geomDistance``.
+pairs a few 0.1 mm apart; those get one nearest point from ``mj_geomDistance``. Where a cheap
+lower bound on every pair's distance (separating axes of the geoms' bounding boxes) already
+exceeds the tolerance, as in most frames, both are skipped: the labels are the same.
 """
 
 from __future__ import annotations
