@@ -176,14 +176,15 @@ def _read_only(array: np.ndarray) -> np.ndarray:
 
 
 # Shared empty results of the no-contact fast paths; read-only, and empty besides, so no
-# caller can change what the next frame gets.
+# caller can change what the next frame gets. _rows's (rows, pos, normal, partner), and
+# the (pos, normal, partner, force_normal, force_tangential) of _touching and _near.
 _NO_ROWS = (
     _read_only(np.zeros(0, int)),
     _read_only(np.zeros((0, 3))),
     _read_only(np.zeros((0, 3))),
     _read_only(np.zeros(0, int)),
 )
-_NO_FORCE = _read_only(np.zeros(0))
+_NO_CONTACTS = (*_NO_ROWS[1:], _read_only(np.zeros(0)), _read_only(np.zeros(0)))
 
 
 class _PairBounds:
@@ -338,8 +339,6 @@ class ContactExtractor:
     def _touching(self, data: mujoco.MjData) -> tuple:
         """Active contacts of the stepped ``data``, with their forces."""
         rows, pos, normal, partner = self._rows(data, self.gap, active_only=True)
-        if rows.size == 0:
-            return pos, normal, partner, _NO_FORCE, _NO_FORCE
         f_n = np.empty(rows.size)
         f_t = np.empty(rows.size)
         for k, i in enumerate(rows):
@@ -363,7 +362,7 @@ class ContactExtractor:
         # bound on each pair's distance, cheaper than collision detection, shows it.
         maybe = np.flatnonzero(self._bounds.lower_bound(s) < self.tolerance)
         if maybe.size == 0:
-            return _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[3], _NO_FORCE, _NO_FORCE
+            return _NO_CONTACTS
         saved = m.geom_margin[idx].copy()
         try:
             m.geom_margin[idx] = self.tolerance
@@ -397,8 +396,6 @@ class ContactExtractor:
             pos = np.concatenate([pos, np.array(extra_pos)])
             normal = np.concatenate([normal, np.array(extra_normal)])
             partner = np.concatenate([partner, np.array(extra_partner, int)])
-        if len(partner) == 0:
-            return _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[3], _NO_FORCE, _NO_FORCE
         zeros = np.zeros(len(partner))
         return pos, normal, partner, zeros, zeros
 

@@ -142,10 +142,7 @@ class ImpedanceController:
         tau_null = np.subtract(
             posture_torque, np.matmul(jac.T, self._jjt_inv_jp, out=self._tau), out=self._tau
         )
-        if isinstance(self._torque_ctrl, slice):  # a view: write into it
-            np.add(coriolis, tau_null, out=data.ctrl[self._torque_ctrl])
-        else:
-            data.ctrl[self._torque_ctrl] = coriolis + tau_null
+        data.ctrl[self._torque_ctrl] = coriolis + tau_null
 
 
 @dataclass
