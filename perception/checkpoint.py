@@ -310,8 +310,9 @@ def full_frame_probs(
 ) -> torch.Tensor:
     """Full-frame contact probabilities ``(B, H, W)`` float32, exactly 0 outside the crop.
 
-    ``inputs`` is a :func:`model_inputs` dict. ``autocast_dtype`` (e.g. ``torch.bfloat16``)
-    runs the network under ``torch.autocast`` on the inputs' device.
+    ``inputs`` is a :func:`model_inputs` dict (with ``windows``: depth and flow already cut
+    to ``crop_size`` there). ``autocast_dtype`` (e.g. ``torch.bfloat16``) runs the network
+    under ``torch.autocast`` on the inputs' device.
     """
     dev = inputs["depth"].device.type
     with torch.autocast(
@@ -323,6 +324,7 @@ def full_frame_probs(
             flow=inputs.get("flow"),
             obj_ref=None if obj_ref_features is not None else inputs.get("obj_ref"),
             obj_ref_features=obj_ref_features,
+            windows=inputs.get("windows"),
         )
     prob = torch.sigmoid(logits.float())
     if model.config.crop:

@@ -52,6 +52,7 @@ __all__ = [
     "crop_window",
     "crop_windows",
     "coordconv_channels",
+    "window_coords",
     "gather_crops",
     "paste",
     "Im2ContactNet",
@@ -394,6 +395,45 @@ def coordconv_channels(
     return out if batched else out[0]
 
 
+_GRID_CACHE: dict[tuple, torch.Tensor] = {}
+
+
+def _coord_grid(
+    image_size: tuple[int, int], dtype: torch.dtype, device: torch.device
+) -> torch.Tensor:
+    """Full-frame ``(3, H, W)`` CoordConv channels, made once per size, dtype and device.
+
+    Windows are sliced out of it (:func:`window_coords`): the same values, bitwise, as
+    :func:`coordconv_channels` computes for each window (rows and columns are exact integers in
+    float32 either way), without its dozen small tensor ops per call. Made outside inference
+    mode so that training may use it too; never written to.
+    """
+    key = (tuple(image_size), dtype, str(device))
+    grid = _GRID_CACHE.get(key)
+    if grid is None:
+        with torch.inference_mode(False), torch.no_grad():
+            grid = coordconv_channels(0, 0, image_size, image_size, dtype=dtype, device=device)
+        _GRID_CACHE[key] = grid
+    return grid
+
+
+def window_coords(
+    windows: torch.Tensor,
+    crop_size: Sequence[int],
+    image_size: Sequence[int],
+    *,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """``(B, 3, rows, cols)`` CoordConv channels of ``(top, left)`` windows, on their device.
+
+    Equal to ``coordconv_channels(windows[:, 0], windows[:, 1], crop_size, image_size)``.
+    """
+    h, w = _pair(crop_size, "crop_size")
+    grid = _coord_grid(_pair(image_size, "image_size"), dtype, windows.device)
+    crops = [grid[:, t : t + h, c : c + w] for t, c in windows.tolist()]
+    return crops[0][None] if len(crops) == 1 else torch.stack(crops)
+
+
 def _window_index(
     windows: torch.Tensor, crop_size: tuple[int, int]
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -477,6 +517,11 @@ def paste(
     B, C, h, w = crop_logits.shape
     H, W = _pair(image_size, "image_size")
     _check_windows(windows, B, (h, w), (H, W))
+    if B == 1:  # a slice: a tenth of the advanced-indexing cost at the predictor's batch of 1
+        out = crop_logits.new_full((1, C, H, W), fill)
+        top, left = windows[0].tolist()
+        out[:, :, top : top + h, left : left + w] = crop_logits
+        return out
     out = crop_logits.new_full((B, H, W, C), fill)
     b, rows, cols = _window_index(windows.to(crop_logits.device), (h, w))
     out[b, rows, cols] = crop_logits.permute(0, 2, 3, 1)
@@ -631,9 +676,7 @@ class Im2ContactNet(nn.Module):
                 raise ValueError(f"windows must be a torch.Tensor, got {type(windows).__name__}")
             _check_windows(windows, B, cfg.crop_size, cfg.image_size)
             windows = windows.to(depth.device)
-            coords = coordconv_channels(
-                windows[:, 0], windows[:, 1], cfg.crop_size, cfg.image_size, dtype=depth.dtype
-            )
+            coords = window_coords(windows, cfg.crop_size, cfg.image_size, dtype=depth.dtype)
             x = torch.cat([*parts, coords], dim=1)
         elif cfg.crop:
             if ee_uv is None:
@@ -648,9 +691,7 @@ class Im2ContactNet(nn.Module):
             windows = crop_windows(ee_uv.to(depth.device), cfg.image_size, cfg.crop_size)
             b, rows, cols = _window_index(windows, cfg.crop_size)
             parts = [p.permute(0, 2, 3, 1)[b, rows, cols] for p in parts]  # (B, h, w, C)
-            coords = coordconv_channels(
-                windows[:, 0], windows[:, 1], cfg.crop_size, cfg.image_size, dtype=depth.dtype
-            )
+            coords = window_coords(windows, cfg.crop_size, cfg.image_size, dtype=depth.dtype)
             parts.append(coords.permute(0, 2, 3, 1))
             x = torch.cat(parts, dim=3).permute(0, 3, 1, 2)  # channels-last layout
         else:

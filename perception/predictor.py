@@ -161,6 +161,21 @@ def contacts_from_prob(
     return out
 
 
+def _cut(x: np.ndarray, windows: np.ndarray, crop_size: Sequence[int]) -> np.ndarray:
+    """``(B, C, h, w)`` windows ``(B, 2)`` (top, left) of a ``(B, C, H, W)`` array."""
+    h, w = crop_size
+    return np.stack([x[i, :, t : t + h, c : c + w] for i, (t, c) in enumerate(windows.tolist())])
+
+
+def _ref_key(ref: np.ndarray, uv: np.ndarray | None) -> bytes:
+    """Content key of one object reference (and the pixel it is cropped at)."""
+    h = hashlib.sha1(usedforsecurity=False)
+    h.update(f"{ref.dtype.str}{ref.shape}".encode())
+    h.update(b"" if uv is None else uv.tobytes())
+    h.update(np.ascontiguousarray(ref).data)
+    return h.digest()
+
+
 def cpu_has_bf16_units() -> bool:
     """Whether this CPU computes bfloat16 natively (AMX tiles or AVX512-BF16), so that
     ``bf16=True`` pays off; without them oneDNN emulates it, several times slower than
@@ -418,8 +433,10 @@ class Im2Contact:
         return out.astype(np.float32, copy=False)
 
     def _flow_from_prev(
-        self, prev: np.ndarray, curr: np.ndarray, uv: np.ndarray | None = None
+        self, prev: np.ndarray, curr: np.ndarray, windows: np.ndarray | None = None
     ) -> np.ndarray:
+        """Flow ``(B, 2, H, W)`` from ``prev`` to ``curr``; with crop ``windows`` ``(B, 2)``,
+        only inside them: ``(B, 2, *crop_size)``."""
         if self._flow is None:
             kw = {}
             preset = self.train_info.get("flow_preset")
@@ -431,22 +448,22 @@ class Im2Contact:
                 f"the flow source {self._flow!r} works on {self._flow.input_kind} images; pass "
                 "flow= computed from them instead of prev_depth="
             )
-        cfg = self.model.config
-        if uv is None or self.flow_margin is None or not cfg.crop:
+        if windows is None or self.flow_margin is None:
             flows = [self._flow(p, c) for p, c in zip(prev, curr, strict=True)]  # (H, W, 2)
-            return np.stack([np.moveaxis(f, 2, 0) for f in flows]).astype(np.float32)
+            out = np.stack([np.moveaxis(f, 2, 0) for f in flows]).astype(np.float32)
+            return out if windows is None else _cut(out, windows, self.model.config.crop_size)
         H, W = prev.shape[1:]
-        h, w = cfg.crop_size
+        h, w = self.model.config.crop_size
         m = self.flow_margin
-        out = np.zeros((prev.shape[0], 2, H, W), np.float32)
-        for i, (p, c) in enumerate(zip(prev, curr, strict=True)):
-            top, left = crop_window(uv[i], (H, W), cfg.crop_size)
+        out = np.empty((prev.shape[0], 2, h, w), np.float32)
+        for i, ((top, left), p, c) in enumerate(zip(windows.tolist(), prev, curr, strict=True)):
             r0, r1 = max(top - m, 0), min(top + h + m, H)
             c0, c1 = max(left - m, 0), min(left + w + m, W)
             f = self._flow(
                 np.ascontiguousarray(p[r0:r1, c0:c1]), np.ascontiguousarray(c[r0:r1, c0:c1])
             )
-            out[i, :, r0:r1, c0:c1] = np.moveaxis(f, 2, 0)
+            f = f[top - r0 : top - r0 + h, left - c0 : left - c0 + w]
+            out[i] = np.moveaxis(f, 2, 0)
         return out
 
     # -------------------------------------------------------------------------- obj_ref
@@ -464,14 +481,11 @@ class Im2Contact:
                 f"obj_ref must be the full-frame {full} reference depth (with obj_ref_ee_uv) or a "
                 f"cut {crop} crop, as (H, W) or (B, H, W); got shape {arr.shape}"
             )
-        self._finite("obj_ref", arr)
-        if np.any(arr < 0):
-            raise ValueError("obj_ref has negative values; depth is metres >= 0 (0 = no return)")
         ref_batched = arr.ndim == 3
         a = arr if ref_batched else arr[None]
         if a.shape[0] not in (1, B):
             raise ValueError(f"obj_ref has batch size {a.shape[0]}, depth has {B}")
-        t = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[:, None]
+        uv = None
         if size == full and not (size == crop and obj_ref_ee_uv is None):
             if obj_ref_ee_uv is None:
                 raise ValueError(
@@ -479,28 +493,34 @@ class Im2Contact:
                     "(u, v) when the reference was taken, to crop it like in training"
                 )
             uv = self._uv("obj_ref_ee_uv", obj_ref_ee_uv, a.shape[0], ref_batched)
-            t = crop_obj_ref(t, torch.from_numpy(uv), cfg)
-        t = self.normalization.depth(t).contiguous()
-        feats = []
-        todo: list[tuple[int, bytes]] = []
-        for i in range(t.shape[0]):
-            key = hashlib.blake2b(t[i].numpy().tobytes(), digest_size=16).digest()
-            hit = self._cache.get(key)
-            if hit is not None:
+        # Keyed by the raw input: the same reference on every frame of an episode then skips
+        # its checks, crop and normalization (~0.7 ms a frame) as well as the encoder.
+        keys = [_ref_key(a[i], None if uv is None else uv[i]) for i in range(a.shape[0])]
+        missing: dict[bytes, int] = {}  # key -> first sample with it
+        for i, key in enumerate(keys):
+            if key in self._cache:
                 self._cache.move_to_end(key)
-            feats.append(hit)
-            if hit is None:
-                todo.append((i, key))
+            else:
+                missing.setdefault(key, i)
+        todo = list(missing.values())
         if todo:
-            x = t[[i for i, _ in todo]].to(self.device)
+            new = a[todo]
+            self._finite("obj_ref", new)
+            if np.any(new < 0):
+                raise ValueError(
+                    "obj_ref has negative values; depth is metres >= 0 (0 = no return)"
+                )
+            t = torch.from_numpy(np.ascontiguousarray(new, dtype=np.float32))[:, None]
+            if uv is not None:
+                t = crop_obj_ref(t, torch.from_numpy(uv[todo]), cfg)
+            t = self.normalization.depth(t).contiguous().to(self.device)
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                enc = self.model.encode_obj_ref(x)
-            for j, (i, key) in enumerate(todo):
-                feats[i] = enc[j : j + 1]
-                self._cache[key] = enc[j : j + 1]
-                while len(self._cache) > self._cache_size:
-                    self._cache.popitem(last=False)
-        out = torch.cat(feats, dim=0)
+                enc = self.model.encode_obj_ref(t)
+            for j, i in enumerate(todo):
+                self._cache[keys[i]] = enc[j : j + 1]
+        out = torch.cat([self._cache[key] for key in keys], dim=0)
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
         return out.expand(B, -1, -1, -1) if out.shape[0] == 1 and B > 1 else out
 
     def clear_cache(self) -> None:
@@ -556,20 +576,27 @@ class Im2Contact:
             raise ValueError("depth is required")
         d, batched = self._image("depth", depth, None, depth_like=True)
         B = d.shape[0]
-        uv = None
+        windows = None
         if cfg.crop:
             if ee_uv is None:
                 raise ValueError(
                     f"the {cfg.name!r} model crops around the end effector: ee_uv (u, v) is required"
                 )
-            uv = torch.from_numpy(self._uv("ee_uv", ee_uv, B, batched))
+            uv = self._uv("ee_uv", ee_uv, B, batched)
+            # Cut here, in numpy, rather than in the network: normalizing and indexing the
+            # crop instead of the frame costs a fifth as much at batch 1.
+            windows = np.array(
+                [crop_window(p, self.image_size, cfg.crop_size) for p in uv], np.int64
+            ).reshape(B, 2)
         fl = None
         if cfg.flow:
             if flow is not None:
                 fl = self._flow_array(flow, B, batched)
+                if windows is not None:
+                    fl = _cut(fl, windows, cfg.crop_size)
             elif prev_depth is not None:
                 prev, _ = self._image("prev_depth", prev_depth, batched, depth_like=True)
-                fl = self._flow_from_prev(prev, d, uv.numpy() if uv is not None else None)
+                fl = self._flow_from_prev(prev, d, windows)
             else:
                 raise ValueError(
                     f"the {cfg.name!r} model needs optical flow: pass flow= or prev_depth= "
@@ -584,12 +611,13 @@ class Im2Contact:
                     "reference depth) and obj_ref_ee_uv="
                 )
             feats = self._obj_ref_features(obj_ref, obj_ref_ee_uv, B, batched)
+        d = d[:, None] if windows is None else _cut(d[:, None], windows, cfg.crop_size)
         inputs = model_inputs(
             cfg,
             self.normalization,
-            torch.from_numpy(d)[:, None].to(self.device),
-            ee_uv=uv.to(self.device) if uv is not None else None,
+            torch.from_numpy(d).to(self.device),
             flow=fl.to(self.device) if fl is not None else None,
+            windows=None if windows is None else torch.from_numpy(windows).to(self.device),
         )
         prob = full_frame_probs(
             self.model,

@@ -20,6 +20,7 @@ from perception.model import (
     crop_windows,
     gather_crops,
     paste,
+    window_coords,
 )
 
 TABLE1 = ["U-Net Depth", "w/o obj-ref+flow", "w/o obj-ref", "w/o flow", "w/o crop", "im2contact"]
@@ -185,6 +186,34 @@ def test_coordconv_crop_absolute_positions():
     assert batched.shape == (2, 3, h, w)
     torch.testing.assert_close(batched[1], c)
     torch.testing.assert_close(batched[0], coordconv_channels(0, 0, (h, w), (H, W)))
+
+
+def test_window_coords_equal_coordconv_channels_bitwise():
+    H, W, h, w = 240, 320, 90, 110
+    windows = torch.tensor([[150, 210], [0, 0], [37, 101]])
+    for batch in (windows[:1], windows):
+        for dtype in (torch.float32, torch.float64):
+            expected = coordconv_channels(batch[:, 0], batch[:, 1], (h, w), (H, W), dtype=dtype)
+            got = window_coords(batch, (h, w), (H, W), dtype=dtype)
+            assert got.shape == expected.shape and got.dtype == dtype
+            assert torch.equal(got, expected)
+    with torch.inference_mode():  # the cached grid made here must serve training too
+        window_coords(windows, (h, w), (H + 1, W), dtype=torch.float32)
+    x = torch.ones(1, 1, h, w, requires_grad=True)
+    coords = window_coords(windows[:1], (h, w), (H + 1, W))
+    (x * coords).sum().backward()  # saves coords for backward: fails on an inference tensor
+    assert torch.equal(x.grad, coords.sum(dim=1, keepdim=True))
+
+
+def test_paste_of_one_crop_equals_the_batched_paste():
+    crops = torch.randn(2, 3, 20, 24, requires_grad=True)
+    windows = torch.tensor([[10, 16], [0, 5]])
+    both = paste(crops, windows, (30, 40), fill=-7.0)
+    for b in range(2):
+        one = paste(crops[b : b + 1], windows[b : b + 1], (30, 40), fill=-7.0)
+        assert one.shape == (1, 3, 30, 40) and torch.equal(one[0], both[b])
+    one.sum().backward()  # differentiable like the batched path
+    assert crops.grad[1].eq(1).all() and crops.grad[0].eq(0).all()
 
 
 def test_gather_paste_round_trip():

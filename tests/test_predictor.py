@@ -74,6 +74,8 @@ def test_checkpoint_round_trip_gives_identical_predictions(setup):
     got = im2c.predict(depth, ee, flow=flow, obj_ref=ref, obj_ref_ee_uv=ref_uv)
     # The obj-ref is encoded once for the batch here: same math, last-bit differences only.
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+    single = im2c.predict(depth[1], ee[1], flow=flow[1], obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    np.testing.assert_allclose(single, expected[1], rtol=0, atol=1e-6)
     # The in-memory model and the reloaded checkpoint give bit-identical predictions.
     in_memory = Im2Contact(model, NORM).predict(
         depth, ee, flow=flow, obj_ref=ref, obj_ref_ee_uv=ref_uv
@@ -135,9 +137,24 @@ def test_obj_ref_encoding_is_cached_and_crop_equivalent(setup):
     crop = ref[15:45, 20:60]  # the 30 x 40 window centred on (u, v) = (40, 30)
     c = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=crop)
     np.testing.assert_array_equal(a, c)
+    assert len(im2c._cache) == 2  # keyed by the input as given: the crop is another entry
     other = ref * 0.5
     d = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=other, obj_ref_ee_uv=ref_uv)
-    assert len(im2c._cache) == 2 and not np.array_equal(a, d)
+    assert len(im2c._cache) == 3 and not np.array_equal(a, d)
+    moved = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv + 3)
+    assert len(im2c._cache) == 4 and not np.array_equal(a, moved)  # the pixel is in the key
+    ref *= 0.5  # changed in place: the same array object must not hit the old entry
+    e = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    np.testing.assert_array_equal(d, e)
+
+
+def test_a_cached_reference_is_still_checked_once_changed(setup):
+    _, _, im2c = setup
+    depth, ee, flow, ref, ref_uv = frames(1)
+    im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    ref[3, 4] = np.nan
+    with pytest.raises(ValueError, match="obj_ref contains NaN"):
+        im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv)
 
 
 def test_flow_from_prev_depth(setup):
@@ -259,8 +276,8 @@ def test_bf16_close_to_float32(setup):
 
 
 def test_flow_from_prev_computed_around_the_crop_only(setup):
-    """Flow from prev_depth is computed on the crop window plus a margin: inside the crop it
-    matches full-frame flow of a moving pattern, outside the grown window it is zero."""
+    """Flow from prev_depth is computed on the crop window plus a margin only: inside the crop
+    it matches full-frame flow of a moving pattern."""
     model, path, _ = setup
     rng = np.random.default_rng(3)
     base = (1.0 + 0.2 * rng.random((H + 8, W + 8))).astype(np.float32)
@@ -268,16 +285,23 @@ def test_flow_from_prev_computed_around_the_crop_only(setup):
 
     base = cv2.GaussianBlur(base, (0, 0), 2.0)
     prev, curr = base[4 : 4 + H, 4 : 4 + W], base[4 : 4 + H, 2 : 2 + W]  # 2 px shift in u
-    uv = np.array([[40.0, 30.0]], np.float32)
+    top, left = 15, 20  # crop window of (30, 40) around (u, v) = (40, 30)
+    windows = np.array([[top, left]])
     windowed = Im2Contact.from_pretrained(path, flow_margin=4)
     full = Im2Contact.from_pretrained(path, flow_margin=None)
-    fw = windowed._flow_from_prev(prev[None], curr[None], uv)
-    ff = full._flow_from_prev(prev[None], curr[None], uv)
-    top, left = 15, 20  # crop window of (30, 40) around (40, 30)
+    ff = full._flow_from_prev(prev[None], curr[None])
+    assert ff.shape == (1, 2, H, W)
     inner = (slice(None), slice(None), slice(top, top + 30), slice(left, left + 40))
-    assert np.abs(fw[inner] - ff[inner]).mean() < 0.25
-    assert np.abs(fw[inner][:, 0].mean() - ff[inner][:, 0].mean()) < 0.25
-    assert not fw[:, :, : top - 4].any() and not fw[:, :, top + 34 :].any()
-    assert ff[:, :, : top - 4].any()
+    cut = full._flow_from_prev(prev[None], curr[None], windows)  # full-frame flow, cut
+    np.testing.assert_allclose(cut, ff[inner], atol=1e-4)  # DIS differs by ~1e-6 run to run
+    fw = windowed._flow_from_prev(prev[None], curr[None], windows)
+    assert fw.shape == (1, 2, 30, 40)
+    assert np.abs(fw - ff[inner]).mean() < 0.25
+    assert np.abs(fw[:, 0].mean() - ff[inner][:, 0].mean()) < 0.25
+    seen = []
+    flow = windowed._flow
+    windowed._flow = lambda p, c: seen.append(p.shape) or flow(p, c)
+    windowed._flow_from_prev(prev[None], curr[None], windows)
+    assert seen == [(30 + 2 * 4, 40 + 2 * 4)]  # the window grown by the margin, not the frame
     with pytest.raises(ValueError, match="flow_margin"):
         Im2Contact.from_pretrained(path, flow_margin=-1)
