@@ -565,7 +565,13 @@ class _Encoder(nn.Module):
 
 
 class _Up(nn.Module):
-    """Bilinear upsample to the skip's size, 1x1 conv to its width, concat, block."""
+    """Bilinear upsample to the skip's size, 1x1 conv to its width, concat, block.
+
+    The 1x1 conv (no bias) runs before the upsampling: both are linear and the bilinear weights
+    of each output pixel sum to 1, so the order does not change the result (to float
+    rounding), and the conv then sees a quarter of the pixels and the upsampling half the
+    channels.
+    """
 
     def __init__(self, cin: int, cskip: int) -> None:
         super().__init__()
@@ -573,8 +579,10 @@ class _Up(nn.Module):
         self.block = _DoubleConv(2 * cskip, cskip)
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-        return self.block(torch.cat([self.reduce(x), skip], dim=1))
+        x = F.interpolate(
+            self.reduce(x), size=skip.shape[-2:], mode="bilinear", align_corners=False
+        )
+        return self.block(torch.cat([x, skip], dim=1))
 
 
 class Im2ContactNet(nn.Module):

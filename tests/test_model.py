@@ -216,6 +216,21 @@ def test_paste_of_one_crop_equals_the_batched_paste():
     assert crops.grad[1].eq(1).all() and crops.grad[0].eq(0).all()
 
 
+def test_up_block_reduces_before_upsampling_without_changing_the_result():
+    """The 1x1 conv commutes with bilinear upsampling (weights summing to 1, no bias)."""
+    import torch.nn.functional as F
+
+    from perception.model import _Up
+
+    torch.manual_seed(0)
+    up = _Up(32, 16).eval()
+    x, skip = torch.randn(2, 32, 11, 13), torch.randn(2, 16, 22, 27)  # odd sizes: the border
+    upsampled = F.interpolate(x, size=(22, 27), mode="bilinear", align_corners=False)
+    with torch.no_grad():
+        expected = up.block(torch.cat([up.reduce(upsampled), skip], dim=1))
+        torch.testing.assert_close(up(x, skip), expected, atol=1e-5, rtol=1e-5)
+
+
 def test_gather_paste_round_trip():
     x = torch.randn(3, 2, 30, 40)
     windows = torch.tensor([[0, 0], [10, 16], [5, 3]])
