@@ -27,6 +27,7 @@ heatmap). :class:`MaskProprio` zeroes parts of the proprioception (the joint vel
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any
 
@@ -51,9 +52,10 @@ def crop_top_left(ee_uv: np.ndarray, image_hw: tuple[int, int], crop_hw=CROP_SIZ
     """Top-left (row, col) of the crop window centred on ``ee_uv``, clamped into the image."""
     h, w = image_hw
     ch, cw = crop_hw
-    top = int(np.floor(ee_uv[1] + 0.5)) - ch // 2
-    left = int(np.floor(ee_uv[0] + 0.5)) - cw // 2
-    return int(np.clip(top, 0, max(0, h - ch))), int(np.clip(left, 0, max(0, w - cw)))
+    # math on Python floats: numpy's scalar functions cost ~100 us a frame here
+    top = math.floor(float(ee_uv[1]) + 0.5) - ch // 2
+    left = math.floor(float(ee_uv[0]) + 0.5) - cw // 2
+    return min(max(top, 0), max(0, h - ch)), min(max(left, 0), max(0, w - cw))
 
 
 class Im2ContactObservation(gym.ObservationWrapper):
