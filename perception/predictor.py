@@ -223,7 +223,7 @@ class Im2Contact:
     flow_margin : int or None
         Crop models read flow only inside the crop window, so flow from ``prev_depth`` is
         computed on the window grown by this many pixels on each side (DIS on 138 x 158
-        instead of 240 x 320: ~2 ms less per frame here); elsewhere the flow is zero. The
+        instead of 240 x 320: ~2 ms less per frame here); and only the crop is kept. The
         margin gives DIS the context it has on full frames (training data): on 900 held-out
         frames the F1 of the shipped model is the same (see the README). None: full frames.
     """
