@@ -306,6 +306,11 @@ class Im2Contact:
                     )
             else:
                 p = Path(path)
+                if not p.is_file() and p.suffix == "" and len(p.parts) == 1:
+                    raise FileNotFoundError(
+                        f"{str(path)!r} is neither a checkpoint file nor a shipped model; "
+                        f"shipped: {', '.join(PRETRAINED)}"
+                    )
             ckpt = load_checkpoint(p)
         return cls(
             ckpt.build_model(),

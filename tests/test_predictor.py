@@ -255,6 +255,14 @@ def test_from_pretrained_without_shipped_weights(monkeypatch, tmp_path):
         Im2Contact.from_pretrained()
 
 
+def test_from_pretrained_names_the_shipped_models_for_an_unknown_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError, match="im2contact_smal'.*shipped: im2contact_small, "):
+        Im2Contact.from_pretrained("im2contact_smal")
+    with pytest.raises(FileNotFoundError, match="no checkpoint file at"):
+        Im2Contact.from_pretrained(tmp_path / "missing.pt")
+
+
 def test_models_without_flow_or_obj_ref_need_fewer_inputs(tmp_path):
     cfg = small_cfg("U-Net Depth")
     path = save_checkpoint(tmp_path / "u.pt", random_model(cfg), normalization=NORM)
