@@ -1,8 +1,8 @@
 """A trained agent of ``examples/train_ppo.py``, loaded from its output directory.
 
 The script saves ``model.zip`` (the SB3 policy), ``vecnormalize.pkl`` (the observation
-statistics it acted on) and ``eval.json`` (its settings and held-out result). :func:`load_agent`
-rebuilds the agent's env from that record (:func:`~policies.agent_env.make_agent_env`), so a
+statistics it acted on) and ``eval.json`` (its settings and held-out result). The agent's
+env is rebuilt from that record (:func:`~policies.agent_env.make_agent_env`), so a
 saved agent can be run, evaluated again or probed from Python with the observations it was
 trained on::
 
@@ -18,6 +18,7 @@ trained on::
 from __future__ import annotations
 
 import json
+import pickle
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecNormalize
 
 from policies.agent_env import AGENT_ENV_OPTIONS, default_image_size, make_agent_env
 from policies.evaluation import evaluate_policy
@@ -196,7 +197,8 @@ def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
     FileNotFoundError
         The directory or one of its files is missing.
     ValueError
-        ``eval.json`` does not say which task and contact source the agent was trained on.
+        ``eval.json`` does not say which task and contact source the agent was trained on,
+        or ``vecnormalize.pkl`` is not the statistics of this policy's observations.
     """
     directory = Path(directory)
     missing = [name for name in AGENT_FILES if not (directory / name).is_file()]
@@ -212,10 +214,22 @@ def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
     algorithm = RecurrentPPO if record.get("recurrent") else PPO
     model = algorithm.load(directory / "model.zip", device="cpu")
     set_bf16(model.policy, bf16)
-    # Loading against the rebuilt env checks that it gives the saved statistics' spaces.
-    venv = DummyVecEnv([lambda: make_agent_env(**env_options(record))])
-    normalization = VecNormalize.load(str(directory / "vecnormalize.pkl"), venv)
-    venv.close()
+    # VecNormalize.load would want an env to attach: unpickled as it does, and checked
+    # against the policy rather than a rebuilt env (for a model agent that would load the
+    # predictor once more); make_env checks the env it builds against the policy.
+    with open(directory / "vecnormalize.pkl", "rb") as f:
+        normalization = pickle.load(f)
+    if not isinstance(normalization, VecNormalize):
+        raise ValueError(
+            f"{directory / 'vecnormalize.pkl'} holds a {type(normalization).__name__}, not the "
+            "VecNormalize statistics train_ppo.py saves"
+        )
+    mismatch = _space_mismatch(model.observation_space, normalization.observation_space)
+    if mismatch is not None:
+        raise ValueError(
+            f"{directory / 'vecnormalize.pkl'} does not belong to {directory / 'model.zip'}: "
+            f"its observation space {mismatch}"
+        )
     normalization.training = False
     normalization.norm_reward = False
     return SavedAgent(directory, model, normalization, record)

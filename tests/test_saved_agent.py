@@ -4,6 +4,8 @@ as it did in the script."""
 from __future__ import annotations
 
 import json
+import pickle
+import shutil
 import sys
 from pathlib import Path
 
@@ -94,3 +96,19 @@ def test_load_agent_names_what_is_missing(tmp_path, trained):
     (tmp_path / "eval.json").write_text(json.dumps({"task": "ToolPoke-v0"}))
     with pytest.raises(ValueError, match="does not record \\['contact'\\]"):
         load_agent(tmp_path)
+
+
+def test_statistics_of_another_agent_are_refused(trained, tmp_path):
+    other = tmp_path / "none"
+    train_ppo.main(
+        ["--task", "ToolPoke-v0", "--contact", "none", *TINY_RUN]
+        + ["--eval-episodes", "1", "--no-video", "--out", str(other)]
+    )
+    mixed = tmp_path / "mixed"
+    shutil.copytree(trained, mixed)
+    shutil.copy(other / "vecnormalize.pkl", mixed / "vecnormalize.pkl")
+    with pytest.raises(ValueError, match="does not belong to .*model.zip.*lacks \\['contact_"):
+        load_agent(mixed)
+    (mixed / "vecnormalize.pkl").write_bytes(pickle.dumps({"not": "stats"}))
+    with pytest.raises(ValueError, match="holds a dict, not the VecNormalize"):
+        load_agent(mixed)
