@@ -38,7 +38,12 @@ def steps_per_second(env: gym.Env, steps: int, seed: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="BookInsertion-v0")
-    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=300,
+        help="timed steps per source (default 300: 100 are too few to tell +-15%% apart on a noisy host)",
+    )
     args = parser.parse_args()
     runs = {
         "ground_truth": lambda: Im2ContactObservation(gym.make(args.task), source="ground_truth"),
