@@ -565,7 +565,7 @@ class _Encoder(nn.Module):
 
 
 class _Up(nn.Module):
-    """Bilinear upsample to the skip's size, 1x1 conv to its width, concat, block.
+    """1x1 conv to the skip's width, bilinear upsample to its size, concat, block.
 
     The 1x1 conv (no bias) runs before the upsampling: both are linear and the bilinear weights
     of each output pixel sum to 1, so the order does not change the result (to float
@@ -590,8 +590,8 @@ class Im2ContactNet(nn.Module):
 
     The U-Net has ``config.depth`` down-sampling stages with widths ``base_channels * 2**i``
     (i = 0..depth); each stage is (3x3 conv, BN, ReLU) x 2; down-sampling is 2x max-pooling
-    (floor for odd sizes), up-sampling is bilinear interpolation to the exact size of the skip
-    connection followed by a 1x1 conv, so any input size (90 x 110, 240 x 320, ...) works.
+    (floor for odd sizes), up-sampling is a 1x1 conv followed by bilinear interpolation to the
+    exact size of the skip connection, so any input size (90 x 110, 240 x 320, ...) works.
     With the object reference, a second encoder with the same widths reads ``obj_ref``; its
     deepest feature map is bilinearly resized to the bottleneck's spatial size (a no-op when
     ``obj_ref_size == crop_size``), concatenated to the bottleneck and mixed back to the
