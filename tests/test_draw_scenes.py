@@ -1,0 +1,62 @@
+"""examples/draw_scenes.py: the frame with the most contacts of each env, tiled into one image."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+
+import draw_scenes  # noqa: E402
+
+from policies.scripted import SCRIPTED_POLICIES, ground_truth_contacts  # noqa: E402
+
+
+def test_the_kept_frame_is_the_first_with_the_most_in_image_contacts():
+    frames = 20
+    drawn, t, count = draw_scenes.best_contact_frame("BookInsertion-v0", 4, frames, scale=1)
+    # The same episode again, counting each frame's in-image contacts.
+    env = gym.make("BookInsertion-v0")
+    policy = SCRIPTED_POLICIES["BookInsertion-v0"].for_env(env, contact_fn=ground_truth_contacts)
+    policy.reset()
+    obs, info = env.reset(seed=4)
+    counts = []
+    for _ in range(frames):
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        counts.append(int(info["contacts"].in_image.sum()))
+        if terminated or truncated:
+            break
+    env.close()
+    assert max(counts) > 0, "this seed's episode should touch within 2 s"
+    assert count == max(counts)
+    assert t == pytest.approx((counts.index(max(counts)) + 1) / 10)
+    assert drawn.shape == (240, 320, 3)
+
+
+def test_main_tiles_the_panels_into_one_image_and_leaves_nothing_else(tmp_path, capsys):
+    out = tmp_path / "pics" / "scenes.png"
+    args = ["--envs", "ContactPanda-v0", "ToolPoke-v0", "--frames", "2", "--scale", "1"]
+    assert draw_scenes.main([*args, "--out", str(out)]) == out
+    image = cv2.imread(str(out))
+    assert image.shape == (240, 640, 3)  # two 320x240 panels side by side
+    assert [p.name for p in out.parent.iterdir()] == ["scenes.png"]
+    assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--envs", "Pendulum-v1"], "unknown env 'Pendulum-v1'"),
+        (["--frames", "0"], "must be at least 1"),
+    ],
+)
+def test_bad_arguments_are_refused_by_name(tmp_path, capsys, args, message):
+    out = tmp_path / "s.png"
+    with pytest.raises(SystemExit):
+        draw_scenes.main([*args, "--out", str(out)])
+    assert message in capsys.readouterr().err
+    assert not out.exists()
