@@ -1,4 +1,4 @@
-"""examples/draw_scenes.py: the frame with the most contacts of each env, tiled into one image."""
+"""The README's pictures: the envs (draw_scenes.py) and an agent's contact observations."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
+import draw_observation  # noqa: E402
 import draw_scenes  # noqa: E402
 
 from policies.scripted import SCRIPTED_POLICIES, ground_truth_contacts  # noqa: E402
@@ -60,3 +61,25 @@ def test_bad_arguments_are_refused_by_name(tmp_path, capsys, args, message):
         draw_scenes.main([*args, "--out", str(out)])
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_observation_picture_has_a_row_per_source(tmp_path, capsys):
+    out = tmp_path / "obs.png"
+    args = ["--frames", "16", "--scale", "1", "--out", str(out)]
+    assert draw_observation.main(args) == out
+    image = cv2.imread(str(out))
+    assert image.shape == (480, 640, 3)  # camera and heatmap panels, ground truth over model
+    # Seed 4's book touches the row by frame 15: the ground-truth heatmap panel has colour
+    # beyond jet's background blue (its own maximum is drawn red).
+    heat = image[:240, 320:]
+    assert (heat[..., 2] > 200).any()
+    assert "frame 15" in capsys.readouterr().out
+    assert [p.name for p in tmp_path.iterdir()] == ["obs.png"]
+
+
+def test_observation_picture_refuses_unknown_weights(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        draw_observation.main(
+            ["--model-weights", "im2contact_nope", "--out", str(tmp_path / "o.png")]
+        )
+    assert "im2contact_nope" in capsys.readouterr().err
