@@ -22,12 +22,11 @@ from pathlib import Path
 import cv2
 import gymnasium as gym
 import numpy as np
-from rollout import contact_sheet
+from rollout import contact_sheet, write_png
 from tqdm import tqdm
 
 import contact_gym  # noqa: F401  (registers the environments)
 from contact_gym.wrappers import Im2ContactObservation, crop_top_left
-from perception.atomic import atomic_open
 from policies.evaluation import overlay
 from policies.scripted import SCRIPTED_POLICIES, ground_truth_contacts
 
@@ -156,11 +155,7 @@ def main(argv: list[str] | None = None) -> Path:
             f"{source}: obs['contact_heatmap'] (max {peak:.3f})",
         ]
     sheet = contact_sheet(panels, labels, cols=2)
-    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise OSError(f"could not encode {args.out}")
-    with atomic_open(args.out, "wb") as fh:
-        fh.write(png.tobytes())
+    write_png(args.out, sheet)
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]}), frame {best_frame}")
     return args.out
 

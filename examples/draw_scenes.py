@@ -18,14 +18,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import cv2
 import gymnasium as gym
-from rollout import contact_sheet, draw_contacts
+from rollout import contact_sheet, draw_contacts, write_png
 from tqdm import tqdm
 
 import contact_gym  # noqa: F401  (registers the environments)
 from contact_gym.envs import EnvConfig
-from perception.atomic import atomic_open
 from policies.exploration import OUExplorationPolicy
 from policies.scripted import SCRIPTED_POLICIES, ground_truth_contacts
 
@@ -89,11 +87,7 @@ def main(argv: list[str] | None = None) -> Path:
         panels.append(frame)
         labels.append(f"{env_id}  t={t:.1f}s  contacts={count}")
     sheet = contact_sheet(panels, labels, cols=min(args.cols, len(panels)))
-    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise OSError(f"could not encode {args.out}")
-    with atomic_open(args.out, "wb") as fh:
-        fh.write(png.tobytes())
+    write_png(args.out, sheet)
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return args.out
 

@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from contact_gym.camera import CameraConfig
 from contact_gym.envs import ContactPandaEnv, EnvConfig
+from perception.atomic import atomic_open
 from policies.exploration import OUExplorationPolicy
 
 VISIBLE = (40, 220, 40)
@@ -56,6 +57,15 @@ def draw_contacts(rgb: np.ndarray, info: dict, scale: int) -> np.ndarray:
     eu, ev = ((np.asarray(info["ee_pixel"]) + 0.5) * scale).round().astype(int)
     cv2.drawMarker(img, (int(eu), int(ev)), (0, 220, 220), cv2.MARKER_CROSS, 4 * scale, 1)
     return img
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """Write an RGB image as a PNG, whole or not at all (no partial file if interrupted)."""
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"could not encode {path}")
+    with atomic_open(path, "wb") as fh:
+        fh.write(png.tobytes())
 
 
 def contact_sheet(frames: list[np.ndarray], labels: list[str], cols: int = 4) -> np.ndarray:
@@ -127,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
     labels = [f"t={i / 10:.1f}s  contacts={n_contacts[i]}" for i in picks]
     sheet = contact_sheet([drawn[i] for i in picks], labels)
     sheet_path = args.out / "contact_sheet.png"
-    cv2.imwrite(str(sheet_path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    write_png(sheet_path, sheet)
     share = np.mean(np.asarray(n_contacts) > 0)
     print(f"wrote {video} and {sheet_path}; {len(drawn)} frames, contact in {share:.0%} of them")
 
