@@ -122,8 +122,9 @@ def main(argv: list[str] | None = None) -> Path:
         envs["ground_truth"], contact_fn=ground_truth_contacts
     )
     policy.reset()
-    obs = {s: env.reset(seed=args.seed)[0] for s, env in envs.items()}
-    info = envs["ground_truth"]._info
+    resets = {s: env.reset(seed=args.seed) for s, env in envs.items()}
+    obs = {s: reset[0] for s, reset in resets.items()}
+    info = resets["ground_truth"][1]
     best, best_count, best_frame = None, -1, 0
     for frame in tqdm(range(1, args.frames + 1), desc="episode", unit="frame"):
         action = policy(obs["ground_truth"], info)
