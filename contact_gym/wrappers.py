@@ -27,7 +27,6 @@ heatmap). :class:`MaskProprio` zeroes parts of the proprioception (the joint vel
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from typing import Any
 
@@ -40,22 +39,13 @@ from gymnasium import spaces
 from contact_gym.contacts import heatmap as contact_heatmap
 from contact_gym.contacts import pixel_map
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
+from perception.crop import crop_window
 from perception.metrics import MetricsConfig, match
 
 SOURCES = ("ground_truth", "model")
 HEATMAP_MODES = ("crop", "full")
 MODEL_MAPS = ("probability", "peaks")
 CROP_SIZE = (90, 110)  # rows x cols, the paper's window
-
-
-def crop_top_left(ee_uv: np.ndarray, image_hw: tuple[int, int], crop_hw=CROP_SIZE):
-    """Top-left (row, col) of the crop window centred on ``ee_uv``, clamped into the image."""
-    h, w = image_hw
-    ch, cw = crop_hw
-    # math on Python floats: numpy's scalar functions cost ~100 us a frame here
-    top = math.floor(float(ee_uv[1]) + 0.5) - ch // 2
-    left = math.floor(float(ee_uv[0]) + 0.5) - cw // 2
-    return min(max(top, 0), max(0, h - ch)), min(max(left, 0), max(0, w - cw))
 
 
 class Im2ContactObservation(gym.ObservationWrapper):
@@ -222,7 +212,7 @@ class Im2ContactObservation(gym.ObservationWrapper):
 
     def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
         if self.heatmap_mode == "crop":
-            top, left = crop_top_left(ee_uv, self.image_hw, self.crop_size)
+            top, left = crop_window(ee_uv, self.image_hw, self.crop_size)
             prob = prob[top : top + self.crop_size[0], left : left + self.crop_size[1]]
         rows, cols = self.heatmap_size
         # INTER_AREA keeps the mass of sharp peaks when shrinking.

@@ -26,7 +26,8 @@ from rollout import contact_sheet, write_png
 from tqdm import tqdm
 
 import contact_gym  # noqa: F401  (registers the environments)
-from contact_gym.wrappers import Im2ContactObservation, crop_top_left
+from contact_gym.wrappers import Im2ContactObservation
+from perception.crop import crop_window
 from policies.evaluation import overlay
 from policies.scripted import SCRIPTED_POLICIES, ground_truth_contacts
 
@@ -46,7 +47,7 @@ def observation_panels(
     the camera image times ``scale``; the heatmap observation's maximum)."""
     h, w = wrapper.image_hw
     camera = np.ascontiguousarray(overlay(rgb, full_map, scale=scale))
-    top, left = crop_top_left(ee_uv, (h, w), wrapper.crop_size)
+    top, left = crop_window(ee_uv, (h, w), wrapper.crop_size)
     ch, cw = wrapper.crop_size
     cv2.rectangle(
         camera,

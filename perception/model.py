@@ -45,6 +45,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from perception.crop import crop_window, positive_pair
+
 __all__ = [
     "OUTSIDE_LOGIT",
     "ModelConfig",
@@ -83,20 +85,6 @@ HEAD_BIAS_INIT: float = math.log(HEAD_PRIOR / (1.0 - HEAD_PRIOR))
 _COMPONENTS = ("crop", "obj-ref", "flow")
 _BASELINE_NAME = "U-Net Depth"
 _FULL_NAME = "im2contact"
-
-
-def _pair(value: Any, name: str) -> tuple[int, int]:
-    """Coerce ``value`` to a pair of positive ints, or raise ``ValueError``."""
-    try:
-        a, b = value
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair (rows, cols), got {value!r}") from None
-    out = []
-    for x in (a, b):
-        if isinstance(x, bool) or int(x) != x or int(x) <= 0:
-            raise ValueError(f"{name} must hold positive integers, got {value!r}")
-        out.append(int(x))
-    return out[0], out[1]
 
 
 # --------------------------------------------------------------------------------------------
@@ -157,7 +145,7 @@ class ModelConfig:
             if isinstance(val, bool) or not isinstance(val, int) or val < 1:
                 raise ValueError(f"ModelConfig.{key} must be a positive int, got {val!r}")
         for key in ("image_size", "crop_size", "obj_ref_size"):
-            object.__setattr__(self, key, _pair(getattr(self, key), f"ModelConfig.{key}"))
+            object.__setattr__(self, key, positive_pair(getattr(self, key), f"ModelConfig.{key}"))
         if self.crop and (
             self.crop_size[0] > self.image_size[0] or self.crop_size[1] > self.image_size[1]
         ):
@@ -270,46 +258,6 @@ ABLATIONS: dict[str, ModelConfig] = {
 # --------------------------------------------------------------------------------------------
 
 
-def crop_window(
-    ee_uv: Sequence[float], image_size: Sequence[int], crop_size: Sequence[int]
-) -> tuple[int, int]:
-    """Integer top-left ``(top, left)`` of the crop window around the end-effector pixel.
-
-    The EE pixel ``(u, v)`` (column, row; float) is rounded to the nearest pixel (half-up,
-    ``floor(x + 0.5)``) and placed at crop index ``(rows // 2, cols // 2)``, i.e. at
-    ``(45, 55)`` for a 90 x 110 crop: ``top = round(v) - rows // 2``, ``left = round(u) -
-    cols // 2``. The window is then clamped so that it lies fully inside the image, so near
-    the borders (or for an EE projected outside the image) the EE is no longer at the centre.
-
-    Parameters
-    ----------
-    ee_uv : sequence of 2 floats
-        End-effector pixel ``(u, v)``.
-    image_size, crop_size : pair of ints
-        ``(H, W)`` of the image and ``(rows, cols)`` of the crop.
-
-    Returns
-    -------
-    tuple[int, int]
-        ``(top, left)`` with ``0 <= top <= H - rows`` and ``0 <= left <= W - cols``.
-
-    Raises
-    ------
-    ValueError
-        Non-finite ``ee_uv`` or a crop larger than the image.
-    """
-    H, W = _pair(image_size, "image_size")
-    h, w = _pair(crop_size, "crop_size")
-    if h > H or w > W:
-        raise ValueError(f"crop_size {(h, w)} does not fit in image_size {(H, W)}")
-    u, v = (float(x) for x in ee_uv)
-    if not (math.isfinite(u) and math.isfinite(v)):
-        raise ValueError(f"ee_uv must be finite, got {(u, v)}")
-    top = math.floor(v + 0.5) - h // 2
-    left = math.floor(u + 0.5) - w // 2
-    return min(max(top, 0), H - h), min(max(left, 0), W - w)
-
-
 def crop_windows(
     ee_uv: torch.Tensor, image_size: Sequence[int], crop_size: Sequence[int]
 ) -> torch.Tensor:
@@ -322,8 +270,8 @@ def crop_windows(
     ValueError
         Wrong shape, non-finite values, or a crop larger than the image.
     """
-    H, W = _pair(image_size, "image_size")
-    h, w = _pair(crop_size, "crop_size")
+    H, W = positive_pair(image_size, "image_size")
+    h, w = positive_pair(crop_size, "crop_size")
     if h > H or w > W:
         raise ValueError(f"crop_size {(h, w)} does not fit in image_size {(H, W)}")
     if not isinstance(ee_uv, torch.Tensor) or ee_uv.ndim != 2 or ee_uv.shape[1] != 2:
@@ -373,8 +321,8 @@ def coordconv_channels(
     torch.Tensor
         ``(3, rows, cols)`` for int ``top``/``left``, ``(B, 3, rows, cols)`` for tensors.
     """
-    h, w = _pair(crop_size, "crop_size")
-    H, W = _pair(image_size, "image_size")
+    h, w = positive_pair(crop_size, "crop_size")
+    H, W = positive_pair(image_size, "image_size")
     batched = isinstance(top, torch.Tensor) or isinstance(left, torch.Tensor)
     if device is None:
         device = (
@@ -428,8 +376,8 @@ def window_coords(
 
     Equal to ``coordconv_channels(windows[:, 0], windows[:, 1], crop_size, image_size)``.
     """
-    h, w = _pair(crop_size, "crop_size")
-    grid = _coord_grid(_pair(image_size, "image_size"), dtype, windows.device)
+    h, w = positive_pair(crop_size, "crop_size")
+    grid = _coord_grid(positive_pair(image_size, "image_size"), dtype, windows.device)
     crops = [grid[:, t : t + h, c : c + w] for t, c in windows.tolist()]
     return crops[0][None] if len(crops) == 1 else torch.stack(crops)
 
@@ -483,7 +431,7 @@ def gather_crops(x: torch.Tensor, windows: torch.Tensor, crop_size: Sequence[int
     """
     if x.ndim != 4:
         raise ValueError(f"x must be (B, C, H, W), got shape {tuple(x.shape)}")
-    hw = _pair(crop_size, "crop_size")
+    hw = positive_pair(crop_size, "crop_size")
     _check_windows(windows, x.shape[0], hw, (x.shape[2], x.shape[3]))
     b, rows, cols = _window_index(windows.to(x.device), hw)
     return x.permute(0, 2, 3, 1)[b, rows, cols].permute(0, 3, 1, 2)  # (B,h,w,C) -> (B,C,h,w)
@@ -515,7 +463,7 @@ def paste(
     if crop_logits.ndim != 4:
         raise ValueError(f"crop_logits must be (B, C, h, w), got {tuple(crop_logits.shape)}")
     B, C, h, w = crop_logits.shape
-    H, W = _pair(image_size, "image_size")
+    H, W = positive_pair(image_size, "image_size")
     _check_windows(windows, B, (h, w), (H, W))
     if B == 1:  # a slice: a tenth of the advanced-indexing cost at the predictor's batch of 1
         out = crop_logits.new_full((1, C, H, W), fill)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import cv2
 import gymnasium as gym
 import numpy as np
@@ -15,14 +18,15 @@ from contact_gym.envs.book_insertion import BookInsertionEnv
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from contact_gym.wrappers import (
     CONTACT_KEYS,
+    CROP_SIZE,
     BlindContacts,
     ContactMemory,
     ContactOffsets,
     FrameStackKeys,
     Im2ContactObservation,
     MaskProprio,
-    crop_top_left,
 )
+from perception.crop import crop_window
 from policies.exploration import OUExplorationPolicy
 
 SMALL = {"width": 160, "height": 120}
@@ -70,7 +74,7 @@ def test_ground_truth_wrapper_observation_and_metrics():
             assert row[2] == 1.0
             hits = np.isclose(contacts.pos_world, row[3:], atol=1e-5).all(axis=1)
             assert hits.any()
-            top, left = crop_top_left(info["ee_pixel"], (120, 160))
+            top, left = crop_window(info["ee_pixel"], (120, 160), CROP_SIZE)
             uv = contacts.pixel[contacts.in_image]
             in_crop = (uv[:, 1] >= top) & (uv[:, 1] < top + 90)
             in_crop &= (uv[:, 0] >= left) & (uv[:, 0] < left + 110)
@@ -270,7 +274,7 @@ def test_heatmap_is_the_crop_size_window_around_the_ee_resized():
     compared_with_contact = 0
 
     def window_of(info):
-        top, left = crop_top_left(info["ee_pixel"], (120, 160), (60, 80))
+        top, left = crop_window(info["ee_pixel"], (120, 160), (60, 80))
         return info["contact_heatmap"][top : top + 60, left : left + 80]
 
     for obs, info in _explore_until_touch(env, lambda i: window_of(i).max() > 0.1):
@@ -282,10 +286,25 @@ def test_heatmap_is_the_crop_size_window_around_the_ee_resized():
     env.close()
 
 
+def test_ground_truth_wrapper_runs_without_torch():
+    # the ground-truth source is the torch-free path (data generation, CPU-only RL): importing
+    # the wrapper and stepping it must not load torch
+    code = (
+        "import sys, gymnasium as gym, contact_gym\n"
+        "from contact_gym.wrappers import Im2ContactObservation\n"
+        "env = Im2ContactObservation(gym.make('BookInsertion-v0'), source='ground_truth')\n"
+        "env.reset(seed=0)\n"
+        "env.step(env.action_space.sample())\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stdout + out.stderr
+
+
 def test_crop_window_clamped():
-    assert crop_top_left(np.array([0.0, 0.0]), (240, 320)) == (0, 0)
-    assert crop_top_left(np.array([319.0, 239.0]), (240, 320)) == (150, 210)
-    assert crop_top_left(np.array([160.0, 120.0]), (240, 320)) == (75, 105)
+    assert crop_window(np.array([0.0, 0.0]), (240, 320), CROP_SIZE) == (0, 0)
+    assert crop_window(np.array([319.0, 239.0]), (240, 320), CROP_SIZE) == (150, 210)
+    assert crop_window(np.array([160.0, 120.0]), (240, 320), CROP_SIZE) == (75, 105)
 
 
 def test_vector_env_and_sb3_ppo_with_extractor():
