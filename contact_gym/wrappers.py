@@ -39,7 +39,7 @@ from gymnasium import spaces
 from contact_gym.contacts import heatmap as contact_heatmap
 from contact_gym.contacts import pixel_map
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
-from perception.crop import crop_window
+from perception.crop import window_top_left
 from perception.metrics import MetricsConfig, match
 
 SOURCES = ("ground_truth", "model")
@@ -212,7 +212,10 @@ class Im2ContactObservation(gym.ObservationWrapper):
 
     def _heatmap(self, prob: np.ndarray, ee_uv: np.ndarray) -> np.ndarray:
         if self.heatmap_mode == "crop":
-            top, left = crop_window(ee_uv, self.image_hw, self.crop_size)
+            # sizes checked in __init__; Python floats: numpy's scalar maths costs ~100 us a frame
+            top, left = window_top_left(
+                float(ee_uv[0]), float(ee_uv[1]), self.image_hw, self.crop_size
+            )
             prob = prob[top : top + self.crop_size[0], left : left + self.crop_size[1]]
         rows, cols = self.heatmap_size
         # INTER_AREA keeps the mass of sharp peaks when shrinking.

@@ -61,6 +61,18 @@ def crop_window(
     u, v = (float(x) for x in ee_uv)
     if not (math.isfinite(u) and math.isfinite(v)):
         raise ValueError(f"ee_uv must be finite, got {(u, v)}")
+    return window_top_left(u, v, (H, W), (h, w))
+
+
+def window_top_left(
+    u: float, v: float, image_hw: tuple[int, int], crop_hw: tuple[int, int]
+) -> tuple[int, int]:
+    """:func:`crop_window`'s arithmetic without its checks.
+
+    For a per-step path whose sizes were validated once (the observation wrapper checks its
+    crop against the image at construction): Python floats and ints only, no validation.
+    """
+    (H, W), (h, w) = image_hw, crop_hw
     top = math.floor(v + 0.5) - h // 2
     left = math.floor(u + 0.5) - w // 2
     return min(max(top, 0), H - h), min(max(left, 0), W - w)

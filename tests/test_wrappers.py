@@ -26,7 +26,7 @@ from contact_gym.wrappers import (
     Im2ContactObservation,
     MaskProprio,
 )
-from perception.crop import crop_window
+from perception.crop import crop_window, window_top_left
 from policies.exploration import OUExplorationPolicy
 
 SMALL = {"width": 160, "height": 120}
@@ -305,6 +305,12 @@ def test_crop_window_clamped():
     assert crop_window(np.array([0.0, 0.0]), (240, 320), CROP_SIZE) == (0, 0)
     assert crop_window(np.array([319.0, 239.0]), (240, 320), CROP_SIZE) == (150, 210)
     assert crop_window(np.array([160.0, 120.0]), (240, 320), CROP_SIZE) == (75, 105)
+    # the wrapper's unchecked per-step form agrees with it, borders and outside included
+    for u in (-30.0, 0.0, 54.5, 160.4, 319.0, 400.0):
+        for v in (-10.0, 0.0, 44.5, 120.6, 239.0, 300.0):
+            assert window_top_left(u, v, (240, 320), CROP_SIZE) == crop_window(
+                (u, v), (240, 320), CROP_SIZE
+            )
 
 
 def test_vector_env_and_sb3_ppo_with_extractor():
