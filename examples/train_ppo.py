@@ -66,6 +66,7 @@ from policies.imitation import (
     dagger,
 )
 from policies.reactive import ReactiveBookPolicy
+from policies.saved_agent import load_normalization
 from policies.scripted import SCRIPTED_POLICIES, BookPolicyBase
 from policies.selection import BestCheckpoint
 
@@ -383,8 +384,9 @@ def evaluate_saved(args, out: Path) -> dict:
     algorithm = RecurrentPPO if args.recurrent else PPO
     model = algorithm.load(out / "model.zip", device="cpu")
     set_bf16(model.policy, args.bf16)
-    dummy = DummyVecEnv([lambda: env_from_args(args)])
-    stats = VecNormalize.load(str(out / "vecnormalize.pkl"), dummy)
+    stats = load_normalization(
+        out / "vecnormalize.pkl", model.observation_space, str(out / "model.zip")
+    )
     video = None if args.no_video else path.with_suffix(".mp4")
     result = evaluate_both(model, stats, args, video)
     # What the training recorded of the agent and its run; task and contact source are this

@@ -19,6 +19,22 @@ from policies.agent_env import vector_keys
 from policies.outcomes import EpisodeOutcome
 
 
+def space_mismatch(trained: gym.Space, given: gym.Space) -> str | None:
+    """What ``given`` has other than the ``trained`` observation space (missing or extra
+    keys, other shapes), or None if they agree."""
+    if isinstance(trained, gym.spaces.Dict) and isinstance(given, gym.spaces.Dict):
+        missing = sorted(set(trained.spaces) - set(given.spaces))
+        extra = sorted(set(given.spaces) - set(trained.spaces))
+        shapes = [
+            f"{key} {given[key].shape} instead of {trained[key].shape}"
+            for key in trained.spaces
+            if key in given.spaces and given[key].shape != trained[key].shape
+        ]
+        parts = [f"lacks {missing}"] * bool(missing) + [f"adds {extra}"] * bool(extra) + shapes
+        return "; ".join(parts) or None
+    return None if trained == given else f"{given} instead of {trained}"
+
+
 def overlay(rgb: np.ndarray, heatmap: np.ndarray | None, scale: int = 2, gain: float = 5.0):
     """Camera image with a full-frame heatmap blended on top (jet colours).
 
@@ -69,6 +85,13 @@ def evaluate_policy(
     if not seeds:
         raise ValueError("evaluate_policy needs at least one seed")
     venv = DummyVecEnv([make_env])
+    mismatch = space_mismatch(model.observation_space, venv.observation_space)
+    if mismatch is not None:
+        venv.close()
+        raise ValueError(
+            f"the env to evaluate in gives other observations than the policy was trained "
+            f"on: its observation space {mismatch}"
+        )
     venv = VecNormalize(
         venv, training=False, norm_reward=False, norm_obs_keys=vector_keys(venv.observation_space)
     )

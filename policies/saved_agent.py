@@ -31,26 +31,11 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 from policies.agent_env import AGENT_ENV_OPTIONS, default_image_size, make_agent_env
-from policies.evaluation import evaluate_policy
+from policies.evaluation import evaluate_policy, space_mismatch
 from policies.extractors import set_bf16
 
 #: The files a training run leaves in its directory, all needed to load it.
 AGENT_FILES = ("model.zip", "vecnormalize.pkl", "eval.json")
-
-
-def _space_mismatch(trained: gym.Space, given: gym.Space) -> str | None:
-    """What differs between two observation spaces, or None if they are equal."""
-    if isinstance(trained, gym.spaces.Dict) and isinstance(given, gym.spaces.Dict):
-        missing = sorted(set(trained.spaces) - set(given.spaces))
-        extra = sorted(set(given.spaces) - set(trained.spaces))
-        shapes = [
-            f"{key} {given[key].shape} instead of {trained[key].shape}"
-            for key in trained.spaces
-            if key in given.spaces and given[key].shape != trained[key].shape
-        ]
-        parts = [f"lacks {missing}"] * bool(missing) + [f"adds {extra}"] * bool(extra) + shapes
-        return "; ".join(parts) or None
-    return None if trained == given else f"{given} instead of {trained}"
 
 
 def env_options(record: dict[str, Any]) -> dict[str, Any]:
@@ -123,7 +108,7 @@ class SavedAgent:
                 f"image_size, {', '.join(AGENT_ENV_OPTIONS)}"
             )
         env = make_agent_env(**{**env_options(self.record), **changes})
-        mismatch = _space_mismatch(self.model.observation_space, env.observation_space)
+        mismatch = space_mismatch(self.model.observation_space, env.observation_space)
         if mismatch is not None:
             env.close()
             raise ValueError(
@@ -214,22 +199,41 @@ def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
     algorithm = RecurrentPPO if record.get("recurrent") else PPO
     model = algorithm.load(directory / "model.zip", device="cpu")
     set_bf16(model.policy, bf16)
-    # VecNormalize.load would want an env to attach: unpickled as it does, and checked
-    # against the policy rather than a rebuilt env (for a model agent that would load the
-    # predictor once more); make_env checks the env it builds against the policy.
-    with open(directory / "vecnormalize.pkl", "rb") as f:
+    # Checked against the policy rather than a rebuilt env (for a model agent that would
+    # load the predictor once more); make_env checks the env it builds against the policy.
+    normalization = load_normalization(
+        directory / "vecnormalize.pkl", model.observation_space, str(directory / "model.zip")
+    )
+    return SavedAgent(directory, model, normalization, record)
+
+
+def load_normalization(
+    path: str | Path, observation_space: gym.Space, policy: str = "its policy"
+) -> VecNormalize:
+    """The observation statistics ``train_ppo.py`` saved to ``path`` (``vecnormalize.pkl``),
+    frozen (``training=False``, rewards not normalized), without an env attached.
+
+    ``VecNormalize.load`` wants an env to attach them to; unpickled as it does, they are
+    checked against the policy's ``observation_space`` instead, so loading them builds no
+    env (for an agent with the model's contacts that would load the predictor). ``policy``
+    names the policy in the error (e.g. its ``model.zip``).
+
+    Raises
+    ------
+    ValueError
+        The file holds no ``VecNormalize``, or statistics of other observations.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
         normalization = pickle.load(f)
     if not isinstance(normalization, VecNormalize):
         raise ValueError(
-            f"{directory / 'vecnormalize.pkl'} holds a {type(normalization).__name__}, not the "
-            "VecNormalize statistics train_ppo.py saves"
+            f"{path} holds a {type(normalization).__name__}, not the VecNormalize statistics "
+            "train_ppo.py saves"
         )
-    mismatch = _space_mismatch(model.observation_space, normalization.observation_space)
+    mismatch = space_mismatch(observation_space, normalization.observation_space)
     if mismatch is not None:
-        raise ValueError(
-            f"{directory / 'vecnormalize.pkl'} does not belong to {directory / 'model.zip'}: "
-            f"its observation space {mismatch}"
-        )
+        raise ValueError(f"{path} does not belong to {policy}: its observation space {mismatch}")
     normalization.training = False
     normalization.norm_reward = False
-    return SavedAgent(directory, model, normalization, record)
+    return normalization

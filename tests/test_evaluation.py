@@ -44,6 +44,13 @@ def test_evaluation_needs_seeds():
         evaluate_policy(model, model.get_env(), make, [])
 
 
+def test_evaluation_refuses_an_env_with_other_observations():
+    model, _ = _agent("ground_truth")
+    blind = lambda: make_agent_env("BookInsertion-v0", "none", (120, 160))  # noqa: E731
+    with pytest.raises(ValueError, match="other observations.*lacks \\['contact_"):
+        evaluate_policy(model, model.get_env(), blind, [0])
+
+
 def test_shown_contact_map_is_what_the_agent_was_shown():
     env = make_agent_env("BookInsertion-v0", "ground_truth", (120, 160))
     env.reset(seed=0)

@@ -109,6 +109,9 @@ def test_statistics_of_another_agent_are_refused(trained, tmp_path):
     shutil.copy(other / "vecnormalize.pkl", mixed / "vecnormalize.pkl")
     with pytest.raises(ValueError, match="does not belong to .*model.zip.*lacks \\['contact_"):
         load_agent(mixed)
+    # --eval-only reads the statistics as load_agent does, without building an env for them
+    with pytest.raises(ValueError, match="does not belong to .*model.zip.*lacks \\['contact_"):
+        train_ppo.main(["--eval-only", "--out", str(mixed), "--eval-episodes", "1", "--no-video"])
     (mixed / "vecnormalize.pkl").write_bytes(pickle.dumps({"not": "stats"}))
     with pytest.raises(ValueError, match="holds a dict, not the VecNormalize"):
         load_agent(mixed)
