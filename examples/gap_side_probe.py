@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
+from perception.atomic import atomic_open
 from policies.scripted import BookInsertionPolicy, ground_truth_contacts
 
 #: Feature groups of the probe: name -> columns of :attr:`FirstTouches.features`.
@@ -247,8 +248,8 @@ def main(argv: list[str] | None = None) -> dict:
         for name, accuracy in probes.items():
             print(f"  {f'logistic probe, {name}, velocity noise {std} rad/s':<58} {accuracy:.1%}")
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2))
+        with atomic_open(args.out, "w") as fh:
+            json.dump(result, fh, indent=2)
     return result
 
 

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from contact_gym.camera import CameraConfig
 from contact_gym.envs import ContactPandaEnv, EnvConfig
-from perception.atomic import atomic_open
+from perception.atomic import atomic_open, atomic_path
 from policies.exploration import OUExplorationPolicy
 
 VISIBLE = (40, 220, 40)
@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> None:
     env.close()
 
     video = args.out / "rollout.mp4"
-    imageio.mimsave(video, drawn, fps=10, macro_block_size=1)
+    with atomic_path(video) as tmp:
+        imageio.mimsave(tmp, drawn, fps=10, macro_block_size=1)
 
     # Frames with contacts, spread over the episode; all frames if there are too few.
     with_contact = np.flatnonzero(np.asarray(n_contacts) > 0)

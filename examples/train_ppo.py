@@ -42,6 +42,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.config_overrides import override_values, parse_overrides, with_overrides
+from perception.atomic import atomic_path
 from perception.predictor import PRETRAINED, cpu_has_bf16_units
 from perception.train import write_json
 from policies.agent_env import (
@@ -1257,8 +1258,11 @@ def main(argv: list[str] | None = None) -> dict:
         )
     del demos  # the demonstrations can take GBs; evaluation does not need them
     train_s = time.perf_counter() - t0
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
+    # Each complete or absent: an interrupted save leaves no half-written agent to load.
+    with atomic_path(out / "model.zip") as tmp:
+        model.save(tmp)
+    with atomic_path(out / "vecnormalize.pkl") as tmp:
+        venv.save(str(tmp))
     venv.close()
 
     t0 = time.perf_counter()

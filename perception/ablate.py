@@ -62,6 +62,7 @@ if __name__ == "__main__":
 import numpy as np  # noqa: E402
 from torch.utils.data import Dataset, Subset  # noqa: E402
 
+from perception.atomic import atomic_open  # noqa: E402
 from perception.augment import NoisyDepthDataset  # noqa: E402
 from perception.calibrate import save_with_offset  # noqa: E402
 from perception.checkpoint import load_checkpoint  # noqa: E402
@@ -353,7 +354,8 @@ def _write_outputs(
         title = titles.get(name) or f"{titles[base_name]} + {noise} depth noise"
         md.append(markdown_table(summary[name], title))
     md.append(_per_run_table(runs, calibrated, "shifted" in test_names))
-    (out / "ablation.md").write_text("\n".join(md))
+    with atomic_open(out / "ablation.md", "w") as fh:
+        fh.write("\n".join(md))
     return _json_safe(report)
 
 

@@ -9,7 +9,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_open"]
+__all__ = ["atomic_open", "atomic_path"]
 
 
 def _default_file_mode() -> int:
@@ -39,6 +39,33 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", fsync: bool = False) 
             if fsync:
                 fh.flush()
                 os.fsync(fh.fileno())
+        os.chmod(tmp, _default_file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary path to hand to a writer that wants a file name (a video encoder, SB3's
+    ``save``), renamed to ``path`` when the ``with`` block ends without an exception and
+    deleted otherwise, so that an interrupted write leaves no partial file.
+
+    The temporary file is hidden, in the same folder (parents are created), and ends with
+    ``path``'s suffix, for writers that pick the format or add an extension by it.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
+    )
+    os.close(fd)
+    try:
+        yield Path(tmp)
         os.chmod(tmp, _default_file_mode())
         os.replace(tmp, path)
     except BaseException:

@@ -15,6 +15,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from contact_gym.wrappers import BlindContacts, Im2ContactObservation
+from perception.atomic import atomic_path
 from policies.agent_env import vector_keys
 from policies.outcomes import EpisodeOutcome
 
@@ -124,7 +125,8 @@ def evaluate_policy(
         outcomes.append(outcome.result())
     venv.close()
     if video is not None and frames:
-        imageio.mimsave(video, frames, fps=10, macro_block_size=1)
+        with atomic_path(video) as tmp:
+            imageio.mimsave(tmp, frames, fps=10, macro_block_size=1)
     return {
         "episodes": len(seeds),
         "success_rate": float(np.mean(successes)),

@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from perception.atomic import atomic_open
+from perception.atomic import atomic_open, atomic_path
 
 
 def test_complete_file_with_open_permissions(tmp_path) -> None:
@@ -33,3 +33,30 @@ def test_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path) -> Non
     with pytest.raises(ValueError, match="mode must be"):
         with atomic_open(path, "a"):
             pass
+
+
+def test_atomic_path_renames_what_the_writer_wrote(tmp_path) -> None:
+    target = tmp_path / "sub" / "video.mp4"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == target.parent and tmp.suffix == ".mp4" and tmp != target
+        tmp.write_bytes(b"frames")
+        assert not target.exists()  # nothing at the name until the writer is done
+    assert target.read_bytes() == b"frames"
+    assert target.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    assert os.listdir(target.parent) == ["video.mp4"]
+
+
+def test_atomic_path_interrupted_leaves_the_old_file_and_no_temporary(tmp_path) -> None:
+    target = tmp_path / "model.zip"
+    target.write_bytes(b"old")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise KeyboardInterrupt
+    assert target.read_bytes() == b"old" and os.listdir(tmp_path) == ["model.zip"]
+
+
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask

@@ -36,6 +36,7 @@ TINY_RUN = ["--timesteps", "64", "--n-steps", "64", "--batch-size", "64"]
 def test_rollout_writes_video_and_contact_sheet(tmp_path):
     rollout.main(["--frames", "6", "--tiles", "4", "--scale", "1", "--out", str(tmp_path)])
     assert (tmp_path / "rollout.mp4").stat().st_size > 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     sheet = cv2.imread(str(tmp_path / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] == 4 * 320
 
@@ -46,6 +47,8 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
     )
     for name in ("model.zip", "vecnormalize.pkl", "eval.json", "eval.mp4"):
         assert (tmp_path / name).is_file(), name
+    # Written under temporary names (perception.atomic) and renamed: none is left behind.
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     saved = json.loads((tmp_path / "eval.json").read_text())
     assert saved["episodes"] == 1 and 0.0 <= saved["success_rate"] <= 1.0
     assert saved["success_rate"] == result["success_rate"]
