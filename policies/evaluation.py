@@ -99,31 +99,33 @@ def evaluate_policy(
     venv.obs_rms = stats.obs_rms
     env = venv.envs[0]
     successes, returns, frames, outcomes = [], [], [], []
-    for i, seed in enumerate(seeds):
-        venv.seed(seed)
-        # The stochastic policy samples from torch's global generator: seeded per episode, a
-        # saved agent's figure is the same at every evaluation and pairs up seed by seed.
-        torch.manual_seed(seed)
-        obs = venv.reset()
-        done, total = False, 0.0
-        state, episode_start = None, np.ones((1,), dtype=bool)
-        outcome = EpisodeOutcome()
-        while not done:
-            if video is not None and i == 0:
-                rgb = env.unwrapped.render_depth_rgb(True)[0]
-                frames.append(overlay(rgb, shown_contact_map(env)))
-            action, state = model.predict(
-                obs, state=state, episode_start=episode_start, deterministic=deterministic
-            )
-            obs, reward, dones, infos = venv.step(action)
-            episode_start = dones
-            total += float(reward[0])
-            done = bool(dones[0])
-            outcome.step(infos[0])
-        successes.append(bool(infos[0].get("is_success", False)))
-        returns.append(total)
-        outcomes.append(outcome.result())
-    venv.close()
+    try:
+        for i, seed in enumerate(seeds):
+            venv.seed(seed)
+            # The stochastic policy samples from torch's global generator: seeded per episode, a
+            # saved agent's figure is the same at every evaluation and pairs up seed by seed.
+            torch.manual_seed(seed)
+            obs = venv.reset()
+            done, total = False, 0.0
+            state, episode_start = None, np.ones((1,), dtype=bool)
+            outcome = EpisodeOutcome()
+            while not done:
+                if video is not None and i == 0:
+                    rgb = env.unwrapped.render_depth_rgb(True)[0]
+                    frames.append(overlay(rgb, shown_contact_map(env)))
+                action, state = model.predict(
+                    obs, state=state, episode_start=episode_start, deterministic=deterministic
+                )
+                obs, reward, dones, infos = venv.step(action)
+                episode_start = dones
+                total += float(reward[0])
+                done = bool(dones[0])
+                outcome.step(infos[0])
+            successes.append(bool(infos[0].get("is_success", False)))
+            returns.append(total)
+            outcomes.append(outcome.result())
+    finally:
+        venv.close()  # its renderer and model, also when an episode raises
     if video is not None and frames:
         with atomic_path(video) as tmp:
             imageio.mimsave(tmp, frames, fps=10, macro_block_size=1)
