@@ -20,6 +20,24 @@ def _default_file_mode() -> int:
 
 
 @contextmanager
+def _replacing(path: Path, suffix: str) -> Iterator[tuple[int, str]]:
+    """A hidden temporary file beside ``path`` (its descriptor and name), renamed to
+    ``path`` when the block ends without an exception and deleted otherwise."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        yield fd, tmp
+        os.chmod(tmp, _default_file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+@contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "wb", fsync: bool = False) -> Iterator[IO]:
     """Open ``path`` for writing so that an interrupted write leaves no partial file.
 
@@ -30,23 +48,11 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", fsync: bool = False) 
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as fh:
-            yield fh
-            if fsync:
-                fh.flush()
-                os.fsync(fh.fileno())
-        os.chmod(tmp, _default_file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with _replacing(Path(path), ".tmp") as (fd, _), os.fdopen(fd, mode) as fh:
+        yield fh
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
 
 
 @contextmanager
@@ -59,18 +65,6 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     ``path``'s suffix, for writers that pick the format or add an extension by it.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
-    )
-    os.close(fd)
-    try:
+    with _replacing(path, ".tmp" + path.suffix) as (fd, tmp):
+        os.close(fd)
         yield Path(tmp)
-        os.chmod(tmp, _default_file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
