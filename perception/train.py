@@ -1262,9 +1262,9 @@ def _train(
             save_checkpoint(last_path, net, mcfg, norm, train_info(result["epochs_run"]))
         write_json(metrics_path, result)
     if dump_weights is not None:
-        Path(dump_weights).mkdir(parents=True, exist_ok=True)
         final = {k: v.detach().cpu() for k, v in net.state_dict().items()}
-        torch.save(final, Path(dump_weights) / f"rank{ctx.rank}.pt")
+        with atomic_open(Path(dump_weights) / f"rank{ctx.rank}.pt", "wb") as fh:
+            torch.save(final, fh)
     pdist.barrier(ctx)  # no rank leaves (and tears down the group) before the others are done
     return result
 
