@@ -199,8 +199,7 @@ def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
     algorithm = RecurrentPPO if record.get("recurrent") else PPO
     model = algorithm.load(directory / "model.zip", device="cpu")
     set_bf16(model.policy, bf16)
-    # Checked against the policy rather than a rebuilt env (for a model agent that would
-    # load the predictor once more); make_env checks the env it builds against the policy.
+    # make_env checks the env it builds against the policy.
     normalization = load_normalization(
         directory / "vecnormalize.pkl", model.observation_space, str(directory / "model.zip")
     )

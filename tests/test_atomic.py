@@ -37,12 +37,16 @@ def test_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path) -> Non
 
 def test_atomic_path_renames_what_the_writer_wrote(tmp_path) -> None:
     target = tmp_path / "sub" / "video.mp4"
-    with atomic_path(target) as tmp:
-        assert tmp.parent == target.parent and tmp.suffix == ".mp4" and tmp != target
-        tmp.write_bytes(b"frames")
-        assert not target.exists()  # nothing at the name until the writer is done
+    old = os.umask(0o022)
+    try:
+        with atomic_path(target) as tmp:
+            assert tmp.parent == target.parent and tmp.suffix == ".mp4" and tmp != target
+            tmp.write_bytes(b"frames")
+            assert not target.exists()  # nothing at the name until the writer is done
+    finally:
+        os.umask(old)
     assert target.read_bytes() == b"frames"
-    assert target.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    assert target.stat().st_mode & 0o777 == 0o644  # not mkstemp's 0o600
     assert os.listdir(target.parent) == ["video.mp4"]
 
 
@@ -54,9 +58,3 @@ def test_atomic_path_interrupted_leaves_the_old_file_and_no_temporary(tmp_path) 
             tmp.write_bytes(b"half")
             raise KeyboardInterrupt
     assert target.read_bytes() == b"old" and os.listdir(tmp_path) == ["model.zip"]
-
-
-def _umask() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return umask
