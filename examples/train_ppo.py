@@ -159,6 +159,38 @@ def env_from_args(args):
     return make_agent_env(args.task, args.contact, args.image_size, **options)
 
 
+def task_ids() -> list[str]:
+    """The registered environments of contact-gym that ``--task`` can train on."""
+    return sorted(
+        env_id
+        for env_id, spec in gym.registry.items()
+        if str(spec.entry_point).startswith("contact_gym.") and env_id != "ContactPanda-v0"
+    )
+
+
+def training_vec_env(args, parser: argparse.ArgumentParser):
+    """The ``--n-envs`` training envs (subprocesses from two on).
+
+    An env that fails to build in a subprocess kills it, and SB3 then reports only the
+    broken pipe; the same env is then built here, so that its own error is the one raised
+    (a ValueError as a usage error, like a bad ``--task-config``)."""
+    vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
+    try:
+        return make_vec_env(
+            lambda: env_from_args(args),
+            n_envs=args.n_envs,
+            seed=args.seed,
+            vec_env_cls=vec_cls,
+            vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
+        )
+    except (EOFError, ConnectionError):
+        try:
+            env_from_args(args).close()
+        except ValueError as err:
+            parser.error(str(err))
+        raise
+
+
 def evaluate(
     model: PPO | RecurrentPPO,
     stats: VecNormalize,
@@ -1142,6 +1174,11 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--learning-rate and --target-kl must be positive")
     if min(args.n_steps, args.batch_size, args.n_epochs) < 1:
         parser.error("--n-steps, --batch-size and --n-epochs must be at least 1")
+    for flag, size in (("--image-size", args.image_size), ("--heatmap-crop", args.heatmap_crop)):
+        if size is not None and min(size) < 1:
+            parser.error(f"{flag} {size[0]} {size[1]}: rows and columns must be at least 1")
+    if args.n_envs < 1:
+        parser.error(f"--n-envs {args.n_envs}: must be at least 1")
     if args.n_steps * args.n_envs < 2:  # SB3 asserts it (advantages need two frames)
         parser.error("--n-steps x --n-envs must be at least 2 (frames in a rollout)")
     if args.batch_size > args.n_steps * args.n_envs:
@@ -1177,6 +1214,15 @@ def main(argv: list[str] | None = None) -> dict:
     named = {
         k: v if getattr(args, k) is None else getattr(args, k) for k, v in TRAINING_DEFAULTS.items()
     }
+    # Checked before the output folder is made, and before the env subprocesses would die
+    # of it with only a broken pipe to show.
+    if named["task"] not in gym.registry:
+        parser.error(
+            f"--task {named['task']}: no such registered environment; contact-gym's tasks: "
+            f"{', '.join(task_ids())}"
+        )
+    if named["seed"] < 0:
+        parser.error(f"--seed {named['seed']}: must be at least 0 (Gymnasium seeds)")
     out = (
         args.out or Path("outputs") / f"ppo_{named['task']}_{named['contact']}_seed{named['seed']}"
     )
@@ -1205,14 +1251,7 @@ def main(argv: list[str] | None = None) -> dict:
             init_configs = check_init_from(args.init_from, args)
         except (ValueError, FileNotFoundError) as err:
             parser.error(str(err))
-    vec_cls = SubprocVecEnv if args.n_envs > 1 else DummyVecEnv
-    venv = make_vec_env(
-        lambda: env_from_args(args),
-        n_envs=args.n_envs,
-        seed=args.seed,
-        vec_env_cls=vec_cls,
-        vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
-    )
+    venv = training_vec_env(args, parser)
     if args.init_from is not None:
         model, venv = continue_from(args.init_from, venv, args, out)
     else:

@@ -41,6 +41,28 @@ def test_rollout_writes_video_and_contact_sheet(tmp_path):
     assert sheet is not None and sheet.shape[1] == 4 * 320
 
 
+def test_train_ppo_names_bad_options_and_env_errors_of_its_subprocesses(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)  # the default output folder is under outputs/
+    for argv, message in (
+        (["--task", "Nope-v0"], "--task Nope-v0: no such registered environment; contact-gym's"),
+        (["--seed", "-1"], "--seed -1: must be at least 0"),
+        (["--n-envs", "0"], "--n-envs 0: must be at least 1"),
+        (["--image-size", "0", "-3"], "--image-size 0 -3: rows and columns must be at least 1"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            train_ppo.main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+        assert not (tmp_path / "outputs").exists()  # no output folder for a run refused
+    # An env that fails to build in the training's subprocesses: its own error, not the
+    # broken pipe SB3 reports.
+    with pytest.raises(SystemExit) as stop:
+        train_ppo.main(["--heatmap-crop", "500", "500", "--n-envs", "2", *TINY_RUN])
+    assert stop.value.code == 2
+    assert "crop_size must be (rows, cols) within the 120x160 image" in capsys.readouterr().err
+
+
 def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
     result = train_ppo.main(
         [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--out", str(tmp_path)]
