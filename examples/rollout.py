@@ -93,6 +93,10 @@ def main(argv: list[str] | None = None) -> None:
         "--predict", action="store_true", help="also draw the shipped im2contact model's peaks"
     )
     args = parser.parse_args(argv)
+    if min(args.frames, args.scale, args.tiles) < 1:
+        parser.error("--frames, --scale and --tiles must be at least 1")
+    if args.seed < 0:
+        parser.error(f"--seed {args.seed}: must be at least 0")
 
     env = ContactPandaEnv(
         obs_keys=("depth", "rgb", "proprio", "ee_pixel"),

@@ -41,6 +41,22 @@ def test_rollout_writes_video_and_contact_sheet(tmp_path):
     assert sheet is not None and sheet.shape[1] == 4 * 320
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--frames", "0"], "--frames, --scale and --tiles must be at least 1"),
+        (["--tiles", "0"], "--frames, --scale and --tiles must be at least 1"),
+        (["--scale", "0"], "--frames, --scale and --tiles must be at least 1"),
+        (["--seed", "-1"], "--seed -1: must be at least 0"),
+    ],
+)
+def test_rollout_refuses_bad_options_before_writing(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as stop:
+        rollout.main([*argv, "--out", str(tmp_path / "out")])
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_train_ppo_names_bad_options_and_env_errors_of_its_subprocesses(
     tmp_path, monkeypatch, capsys
 ):
