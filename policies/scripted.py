@@ -900,6 +900,13 @@ def _main(argv: Sequence[str] | None = None) -> None:
         "--task-config max_slide=0.04 (values are Python literals)",
     )
     args = parser.parse_args(argv)
+    if args.seeds < 1 or args.first_seed < 0:
+        parser.error(
+            f"--seeds must be at least 1 and --first-seed at least 0, got {args.seeds} and "
+            f"{args.first_seed}"
+        )
+    if args.episode_seconds is not None and not 0 < args.episode_seconds < np.inf:
+        parser.error(f"--episode-seconds {args.episode_seconds}: must be positive and finite")
     contact_fn = ground_truth_contacts if args.contact == "ground_truth" else no_contacts
     try:
         overrides = parse_overrides(args.task_config)

@@ -73,3 +73,18 @@ def test_scripted_cli_names_a_bad_task_config_field(capsys):
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert "max_slid: ToolPokeConfig has no such field" in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--seeds", "0"], "--seeds must be at least 1 and --first-seed at least 0, got 0"),
+        (["--first-seed", "-1"], "--first-seed at least 0, got 20 and -1"),
+        (["--episode-seconds", "0"], "--episode-seconds 0.0: must be positive and finite"),
+        (["--episode-seconds", "inf"], "--episode-seconds inf: must be positive and finite"),
+    ],
+)
+def test_scripted_cli_refuses_no_episodes_and_bad_lengths(capsys, argv, message):
+    with pytest.raises(SystemExit) as stop:
+        scripted._main(["--task", "book", *argv])
+    assert stop.value.code == 2 and message in capsys.readouterr().err
