@@ -1456,9 +1456,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         init_checkpoint=args.init,
         mix=mix,
     )
+    from perception.data import CorruptDataError
+
     try:
         result = train(cfg, device=args.device, dump_weights=args.dump_weights)
-    except (FileNotFoundError, CheckpointError) as e:  # a bad --init
+    except (FileNotFoundError, CheckpointError, CorruptDataError) as e:  # a bad --init or --data
         print(f"perception.train: {e}", file=sys.stderr)
         raise SystemExit(2) from None
     if int(os.environ.get("RANK", "0")) == 0:

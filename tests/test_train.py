@@ -632,3 +632,16 @@ def test_select_by_is_validated():
         TrainConfig(select_by="loss")
     with pytest.raises(ValueError, match="calibration_offsets"):
         TrainConfig(select_by="calibrated_f1", calibration_offsets=())
+
+
+def test_train_cli_names_a_folder_that_is_not_a_dataset(tmp_path, capsys):
+    from perception.train import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--data", str(tmp_path / "missing"), "--out-dir", str(tmp_path / "run")])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert (
+        "perception.train: " in err and "manifest.json not found (not a generated dataset?)" in err
+    )
+    assert not (tmp_path / "run").exists()
