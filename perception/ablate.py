@@ -528,20 +528,28 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         return report
     if not args.data:
         parser.error("--data is required (unless --merge)")
+    if args.seeds < 1 or args.first_seed < 0:
+        parser.error(
+            f"--seeds must be at least 1 and --first-seed at least 0, got {args.seeds} and "
+            f"{args.first_seed}"
+        )
     base = config_from_args(args)
-    report = run_ablation(
-        base,
-        data=args.data,
-        out=args.out,
-        seeds=args.seeds,
-        models=args.models,
-        shifted_data=args.shifted_data,
-        test_fraction=args.test_fraction,
-        noise_preset=args.noise,
-        max_test_frames=args.max_test_frames,
-        calibrate=args.calibrate,
-        first_seed=args.first_seed,
-    )
+    from perception.cli import input_errors_exit
+
+    with input_errors_exit("perception.ablate"):  # a bad --data or --shifted-data
+        report = run_ablation(
+            base,
+            data=args.data,
+            out=args.out,
+            seeds=args.seeds,
+            models=args.models,
+            shifted_data=args.shifted_data,
+            test_fraction=args.test_fraction,
+            noise_preset=args.noise,
+            max_test_frames=args.max_test_frames,
+            calibrate=args.calibrate,
+            first_seed=args.first_seed,
+        )
     print((Path(args.out) / "ablation.md").read_text())
     return report
 

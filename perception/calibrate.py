@@ -294,18 +294,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    out, cal = calibrate_checkpoint(
-        args.checkpoint,
-        args.data,
-        args.episodes,
-        args.out,
-        offsets=args.offsets,
-        depth_noise=args.depth_noise,
-        seed=args.seed,
-        batch_size=args.batch_size,
-        bf16=args.bf16,
-        progress=not args.no_progress,
-    )
+    from perception.cli import input_errors_exit
+
+    with input_errors_exit("perception.calibrate", ValueError):
+        out, cal = calibrate_checkpoint(
+            args.checkpoint,
+            args.data,
+            args.episodes,
+            args.out,
+            offsets=args.offsets,
+            depth_noise=args.depth_noise,
+            seed=args.seed,
+            batch_size=args.batch_size,
+            bf16=args.bf16,
+            progress=not args.no_progress,
+        )
     zero = cal.table.get(0.0)
     best = cal.table[cal.offset]
     print(

@@ -310,7 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.no_progress,
             breakdown=args.breakdown,
         )
-    except (ValueError, CheckpointError, CorruptDataError) as e:
+    except (ValueError, FileNotFoundError, CheckpointError, CorruptDataError) as e:
         print(f"perception.evaluate: {e}", file=sys.stderr)
         return 2
     if args.out:

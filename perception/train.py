@@ -40,7 +40,6 @@ import json
 import logging
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -72,7 +71,6 @@ from perception.atomic import atomic_open  # noqa: E402
 from perception.calibrate import DEFAULT_OFFSETS, NetworkOutputs, fit_output_offset  # noqa: E402
 from perception.checkpoint import (  # noqa: E402
     Checkpoint,
-    CheckpointError,
     Normalization,
     load_checkpoint,
     model_inputs,
@@ -1456,13 +1454,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         init_checkpoint=args.init,
         mix=mix,
     )
-    from perception.data import CorruptDataError
+    from perception.cli import input_errors_exit
 
-    try:
+    with input_errors_exit("perception.train"):  # a bad --data or --init
         result = train(cfg, device=args.device, dump_weights=args.dump_weights)
-    except (FileNotFoundError, CheckpointError, CorruptDataError) as e:  # a bad --init or --data
-        print(f"perception.train: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(_json_safe({"checkpoint": result["checkpoint"], "best": result["best"]})))
     return result

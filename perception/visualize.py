@@ -399,7 +399,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         episodes = _validation_episodes(ckpt)
     elif args.episodes:
         episodes = parse_episodes(args.episodes)
-    out = write_png(args.out, contact_figure(args.data, ckpt, episodes, cfg))
+    from perception.cli import input_errors_exit
+
+    with input_errors_exit("perception.visualize", ValueError):
+        out = write_png(args.out, contact_figure(args.data, ckpt, episodes, cfg))
     print(f"wrote {out}")
     return 0
 
