@@ -101,6 +101,8 @@ def main(argv: list[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     if args.frames < 1 or args.scale < 1:
         parser.error("--frames and --scale must be at least 1")
+    if args.seed < 0:
+        parser.error(f"--seed {args.seed}: must be at least 0")
 
     from perception.predictor import Im2Contact
 

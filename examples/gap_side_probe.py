@@ -206,8 +206,8 @@ def main(argv: list[str] | None = None) -> dict:
         f"velocities (mean of {NOISE_DRAWS} draws; EnvConfig.joint_velocity_noise_std)",
     )
     args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error("--episodes must be at least 1")
+    if args.episodes < 1 or args.first_seed < 0:
+        parser.error("--episodes must be at least 1 and --first-seed at least 0")
     bad = [std for std in args.velocity_noise if not np.isfinite(std) or std < 0]
     if bad:
         parser.error(f"--velocity-noise {bad[0]}: a std must be finite and >= 0 rad/s")

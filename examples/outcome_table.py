@@ -53,7 +53,10 @@ def load_outcomes(path: Path, mean_action: bool) -> tuple[list[dict], dict]:
         path = path / "eval.json"
     if not path.is_file():
         raise FileNotFoundError(f"no evaluation record at {path}")
-    record = json.loads(path.read_text())
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not a JSON evaluation record ({err})") from None
     key = "outcomes_mean_action" if mean_action else "outcomes"
     if key not in record:
         raise ValueError(
@@ -70,7 +73,10 @@ def main(argv: list[str] | None = None) -> list[tuple[str, float | None, float |
         "--mean-action", action="store_true", help="the mean action's episodes, not the policy's"
     )
     args = parser.parse_args(argv)
-    outcomes, record = load_outcomes(args.record, args.mean_action)
+    try:
+        outcomes, record = load_outcomes(args.record, args.mean_action)
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
     rows = outcome_table(outcomes)
     failures = sum(not o.get("is_success") for o in outcomes)
     policy = "mean action" if args.mean_action else "stochastic policy"

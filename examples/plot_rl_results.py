@@ -248,6 +248,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="the PNG to write")
     parser.add_argument("--print", action="store_true", help="print each line's summary instead")
     args = parser.parse_args(argv)
+    if not args.csv.is_file():
+        parser.error(f"--csv {args.csv}: no such file")
     lines = load_results(args.csv)
     if args.print:
         for line in lines:

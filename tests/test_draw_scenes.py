@@ -83,3 +83,6 @@ def test_observation_picture_refuses_unknown_weights(tmp_path, capsys):
             ["--model-weights", "im2contact_nope", "--out", str(tmp_path / "o.png")]
         )
     assert "im2contact_nope" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        draw_observation.main(["--seed", "-1", "--out", str(tmp_path / "o.png")])
+    assert "--seed -1: must be at least 0" in capsys.readouterr().err

@@ -912,7 +912,7 @@ def test_rollout_with_model_predictions(tmp_path):
     assert cv2.imread(str(tmp_path / "contact_sheet.png")) is not None
 
 
-def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not():
+def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not(capsys):
     """The probe's cross-validated accuracy is ~1 where a feature decides the label and ~0.5
     on noise; the first touches it collects hold the agent's proprioception."""
     rng = np.random.default_rng(0)
@@ -952,6 +952,9 @@ def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not():
         gap_side_probe.main(["--velocity-noise", "-1"])
     with pytest.raises(SystemExit):
         gap_side_probe.main(["--episodes", "1"])
+    with pytest.raises(SystemExit):
+        gap_side_probe.main(["--first-seed", "-1"])
+    assert "--first-seed at least 0" in capsys.readouterr().err
 
 
 def test_every_agent_env_keyword_is_a_script_option():

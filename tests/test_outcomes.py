@@ -108,8 +108,16 @@ def test_outcome_table_says_when_there_is_no_failure(tmp_path, capsys):
     assert "0/0" not in printed
 
 
-def test_outcome_table_names_a_record_without_outcomes(tmp_path):
+def test_outcome_table_names_a_record_without_outcomes(tmp_path, capsys):
     with pytest.raises(ValueError, match="no 'outcomes_mean_action'.*--eval-only"):
-        outcome_table.main([str(_record(tmp_path, successes=[True])), "--mean-action"])
-    with pytest.raises(FileNotFoundError, match="no evaluation record"):
-        outcome_table.main([str(tmp_path / "missing")])
+        outcome_table.load_outcomes(_record(tmp_path, successes=[True]), mean_action=True)
+    corrupt = tmp_path / "corrupt.json"
+    corrupt.write_text('{"outcomes": [')
+    for argv, message in (
+        ([str(_record(tmp_path, successes=[True])), "--mean-action"], "--eval-only"),
+        ([str(tmp_path / "missing")], "no evaluation record at"),
+        ([str(corrupt)], "corrupt.json: not a JSON evaluation record"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            outcome_table.main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err

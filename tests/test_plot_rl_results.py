@@ -83,3 +83,10 @@ def test_bad_files_are_refused(tmp_path):
     path.write_text(HEADER)
     with pytest.raises(ValueError, match="no results"):
         plot_rl_results.load_results(path)
+
+
+def test_a_missing_results_file_is_a_usage_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        plot_rl_results.main(["--csv", str(tmp_path / "r.csv"), "--out", str(tmp_path / "f.png")])
+    assert stop.value.code == 2 and "r.csv: no such file" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
