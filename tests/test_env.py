@@ -227,6 +227,11 @@ def test_bad_configuration_is_rejected():
         SceneConfig(size_range=(0.3, 0.1))
     with pytest.raises(ValueError, match="render_mode"):
         ContactPandaEnv(render_mode="human")
+    with pytest.raises(ValueError, match="camera image size must be positive, got 0x240"):
+        ContactPandaEnv(width=0)  # 0 is a size, not "the default"
+    for bad in (0.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="episode_seconds must be positive and finite"):
+            EnvConfig(episode_seconds=bad)
 
 
 _DETERMINISM_SCRIPT = """

@@ -763,3 +763,23 @@ def test_book_policy_probes_beside_a_solid_touch():
     swept = run_episode(env, sweep, seed)
     assert swept["info"]["slide"] > probed["info"]["slide"]
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("config", "field", "value", "message"),
+    [
+        (BookInsertionConfig, "gap_y_noise_std", -0.01, "must be at least 0"),
+        (BookInsertionConfig, "book_mass", 0.0, "must be positive"),
+        (BookInsertionConfig, "book_friction", float("nan"), "must be finite"),
+        (BookInsertionConfig, "clearance_range", (0.01, float("inf")), "must be finite"),
+        (BookInsertionConfig, "force_weight", -1.0, "must be at least 0"),
+        (ToolPokeConfig, "tool_mass", -0.1, "must be positive"),
+        (ToolPokeConfig, "success_bonus", float("-inf"), "must be finite"),
+        (ToolPushConfig, "object_mass_range", (0.0, 0.5), "must be positive"),
+        (ToolPushConfig, "object_noise_std", -0.001, "must be at least 0"),
+    ],
+)
+def test_task_configs_name_a_field_no_physics_could_use(config, field, value, message):
+    with pytest.raises(ValueError, match=rf"{config.__name__}\.{field} {message}"):
+        config(**{field: value})
+    config()  # the defaults pass

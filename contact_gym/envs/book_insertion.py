@@ -79,7 +79,7 @@ from gymnasium import spaces
 
 from contact_gym import control, robot, scene
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv, check_ranges
+from contact_gym.envs.task import FrameTaskEnv, check_ranges, check_values
 
 SHELF_BODY = "bookshelf"
 ROW_BOOK_PREFIX = "shelf_book_"
@@ -234,6 +234,29 @@ class BookInsertionConfig:
     success_bonus: float = 10.0
 
     def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=(
+                "board_size",
+                "row_book_depth",
+                "book_mass",
+                "book_friction",
+                "row_friction",
+                "success_max_force",
+                "success_max_tilt",
+            ),
+            at_least_zero=(
+                "gap_x_noise_std",
+                "gap_y_noise_std",
+                "gap_width_noise_std",
+                "top_noise_std",
+                "dist_weight",
+                "depth_weight",
+                "force_weight",
+                "force_threshold",
+                "success_bonus",
+            ),
+        )
         check_ranges(
             self,
             (

@@ -24,7 +24,7 @@ rotate in contact. Actions with NaN/inf or of the wrong shape raise ``ValueError
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import mujoco
@@ -133,8 +133,10 @@ class EnvConfig:
         ratio = self.control_hz / self.frame_hz
         if self.frame_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise ValueError("control_hz must be a positive integer multiple of frame_hz")
-        if self.episode_seconds <= 0:
-            raise ValueError("episode_seconds must be positive")
+        if not 0 < self.episode_seconds < np.inf:
+            raise ValueError(
+                f"episode_seconds must be positive and finite, got {self.episode_seconds}"
+            )
         if not np.isfinite(self.contact_tolerance) or not 0 <= self.contact_tolerance <= 0.01:
             raise ValueError(
                 f"contact_tolerance must be in [0, 0.01] m, got {self.contact_tolerance}"
@@ -189,12 +191,10 @@ class ContactPandaEnv(gym.Env):
         self.scene_cfg = scene_config or scene.SceneConfig()
         cam_cfg = camera_config or cam.CameraConfig()
         if width is not None or height is not None:
-            cam_cfg = cam.CameraConfig(
-                **{
-                    **cam_cfg.__dict__,
-                    "width": width or cam_cfg.width,
-                    "height": height or cam_cfg.height,
-                }
+            cam_cfg = replace(
+                cam_cfg,
+                width=cam_cfg.width if width is None else width,
+                height=cam_cfg.height if height is None else height,
             )
         self.camera_cfg = cam_cfg
         self.robot_cfg = robot_config or robot.RobotConfig()

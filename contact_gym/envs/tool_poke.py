@@ -48,7 +48,7 @@ from gymnasium import spaces
 
 from contact_gym import control, robot, scene
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv, check_ranges
+from contact_gym.envs.task import FrameTaskEnv, check_ranges, check_values
 
 MARK_BODY = "poke_mark"
 
@@ -130,6 +130,18 @@ class ToolPokeConfig:
     mark_radius: float = 0.02
 
     def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=("tool_mass", "tool_friction", "mark_radius"),
+            at_least_zero=(
+                "min_force",
+                "dist_weight",
+                "height_weight",
+                "force_weight",
+                "force_threshold",
+                "success_bonus",
+            ),
+        )
         check_ranges(
             self,
             (

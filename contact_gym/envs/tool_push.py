@@ -36,7 +36,7 @@ from gymnasium import spaces
 
 from contact_gym import control, robot, scene
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv, check_ranges
+from contact_gym.envs.task import FrameTaskEnv, check_ranges, check_values
 
 GOAL_BODY = "push_goal"
 
@@ -123,6 +123,28 @@ class ToolPushConfig:
     goal_radius: float = 0.03
 
     def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=(
+                "tool_size",
+                "tool_mass",
+                "tool_friction",
+                "object_width_range",
+                "object_height_range",
+                "object_mass_range",
+                "object_friction_range",
+                "reach",
+                "goal_radius",
+            ),
+            at_least_zero=(
+                "object_noise_std",
+                "object_weight",
+                "tool_weight",
+                "force_weight",
+                "force_threshold",
+                "success_bonus",
+            ),
+        )
         check_ranges(
             self,
             (
