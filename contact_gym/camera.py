@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from contact_gym import robot
+from contact_gym.config_checks import check_values
 
 CAMERA_NAME = "rgbd"
 
@@ -68,6 +69,7 @@ class CameraConfig:
     curve_stacks: int = 8
 
     def __post_init__(self) -> None:
+        check_values(self, positive=("max_depth",))
         if self.msaa_samples not in (0, 2, 4, 8, 16):
             raise ValueError(f"msaa_samples must be 0, 2, 4, 8 or 16, got {self.msaa_samples}")
         if not 2 <= self.curve_stacks <= 64:

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from contact_gym import robot
+from contact_gym.config_checks import check_values
 from contact_gym.scene import TARGET_SITE
 
 IMPEDANCE_ACTUATORS = tuple(f"impedance_{a}" for a in ("x", "y", "z", "rx", "ry", "rz"))
@@ -59,6 +60,13 @@ class ImpedanceConfig:
     max_force: float = 60.0
     max_torque: float = 6.0
     nullspace_stiffness: float = 5.0
+
+    def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=("stiffness_pos", "stiffness_rot", "max_force", "max_torque"),
+            at_least_zero=("damping_ratio", "nullspace_stiffness"),
+        )
 
 
 def add_impedance_actuators(spec: mujoco.MjSpec, cfg: ImpedanceConfig) -> None:

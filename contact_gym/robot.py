@@ -28,6 +28,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from contact_gym.config_checks import check_values
+
 ASSET_PACKAGE = "gymnasium_robotics"
 ASSET_SUBDIR = ("envs", "assets", "kitchen_franka", "franka_assets")
 
@@ -101,6 +103,13 @@ class RobotConfig:
     compensate_payload: bool = True
     finger_kp: float = 500.0
     finger_force_limit: float = 70.0
+
+    def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=("torque_limits", "finger_kp", "finger_force_limit"),
+            at_least_zero=("joint_damping", "joint_armature"),
+        )
 
 
 def asset_dir() -> Path:

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from contact_gym import robot
 from contact_gym.camera import CameraConfig, add_camera
+from contact_gym.config_checks import check_values
 
 SHAPES_ENV = ("box", "cylinder")
 SHAPES_HELD = ("box", "cylinder", "sphere")
@@ -92,6 +93,11 @@ class SceneConfig:
     settle_time: float = 1.0
 
     def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=("table_half_size", "table_friction"),
+            at_least_zero=("friction_range", "grasp_radius", "settle_time"),
+        )
         for name in ("size_range", "mass_range", "friction_range", "grasp_z_range"):
             lo, hi = getattr(self, name)
             if not lo <= hi:

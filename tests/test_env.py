@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import contact_gym  # noqa: F401  (registers the envs)
-from contact_gym import camera, robot
+from contact_gym import camera, control, robot
 from contact_gym.envs import ContactPandaEnv, EnvConfig
 from contact_gym.envs.contact_panda import PROPRIO_DIM, PROPRIO_SLICES
 from contact_gym.scene import SceneConfig
@@ -232,6 +232,27 @@ def test_bad_configuration_is_rejected():
     for bad in (0.0, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="episode_seconds must be positive and finite"):
             EnvConfig(episode_seconds=bad)
+
+
+@pytest.mark.parametrize(
+    ("config", "field", "value", "message"),
+    [
+        (SceneConfig, "table_friction", 0.0, "must be positive"),
+        (SceneConfig, "spawn_low", (0.2, float("nan"), 0.1), "must be finite"),
+        (SceneConfig, "settle_time", -1.0, "must be at least 0"),
+        (camera.CameraConfig, "position", (1.35, float("inf"), 0.8), "must be finite"),
+        (camera.CameraConfig, "max_depth", 0.0, "must be positive"),
+        (control.ImpedanceConfig, "stiffness_pos", float("nan"), "must be finite"),
+        (control.ImpedanceConfig, "max_force", -60.0, "must be positive"),
+        (control.ImpedanceConfig, "damping_ratio", -1.0, "must be at least 0"),
+        (robot.RobotConfig, "torque_limits", np.full(7, -1.0), "must be positive"),
+        (robot.RobotConfig, "joint_damping", float("nan"), "must be finite"),
+    ],
+)
+def test_configs_name_a_number_no_physics_could_use(config, field, value, message):
+    with pytest.raises(ValueError, match=rf"{config.__name__}\.{field} {message}"):
+        config(**{field: value})
+    config()  # the defaults pass
 
 
 _DETERMINISM_SCRIPT = """

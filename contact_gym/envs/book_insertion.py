@@ -78,8 +78,9 @@ import numpy as np
 from gymnasium import spaces
 
 from contact_gym import control, robot, scene
+from contact_gym.config_checks import check_ranges, check_values
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv, check_ranges, check_values
+from contact_gym.envs.task import FrameTaskEnv
 
 SHELF_BODY = "bookshelf"
 ROW_BOOK_PREFIX = "shelf_book_"

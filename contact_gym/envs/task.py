@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 from gymnasium import spaces
 
@@ -25,34 +23,6 @@ def default_scene_config() -> scene.SceneConfig:
 def default_impedance_config() -> control.ImpedanceConfig:
     """Impedance gains of the task envs when none are given (stiffer rotation)."""
     return control.ImpedanceConfig(stiffness_rot=DEFAULT_STIFFNESS_ROT)
-
-
-def check_ranges(config: object, names: tuple[str, ...]) -> None:
-    """Raise ``ValueError`` naming the field if one of ``config``'s ``(low, high)`` fields has
-    ``low > high``."""
-    for name in names:
-        lo, hi = getattr(config, name)
-        if not lo <= hi:
-            raise ValueError(f"{type(config).__name__}.{name} must be (low, high), low <= high")
-
-
-def check_values(
-    config: object, positive: tuple[str, ...] = (), at_least_zero: tuple[str, ...] = ()
-) -> None:
-    """Raise ``ValueError`` naming the field if a number of ``config`` (or of one of its
-    tuple fields) is NaN or infinite, or one in ``positive`` is not above 0, or one in
-    ``at_least_zero`` is below 0 (a tuple: each of its numbers)."""
-    cls = type(config).__name__
-    for field in dataclasses.fields(config):
-        value = getattr(config, field.name)
-        numbers = value if isinstance(value, tuple) else (value,)
-        numbers = [v for v in numbers if isinstance(v, (int, float, np.number))]
-        if not all(np.isfinite(v) for v in numbers):
-            raise ValueError(f"{cls}.{field.name} must be finite, got {value}")
-        if field.name in positive and not all(v > 0 for v in numbers):
-            raise ValueError(f"{cls}.{field.name} must be positive, got {value}")
-        if field.name in at_least_zero and not all(v >= 0 for v in numbers):
-            raise ValueError(f"{cls}.{field.name} must be at least 0, got {value}")
 
 
 class FrameTaskEnv(ContactPandaEnv):

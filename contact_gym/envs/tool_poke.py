@@ -47,8 +47,9 @@ import numpy as np
 from gymnasium import spaces
 
 from contact_gym import control, robot, scene
+from contact_gym.config_checks import check_ranges, check_values
 from contact_gym.envs.contact_panda import EnvConfig
-from contact_gym.envs.task import FrameTaskEnv, check_ranges, check_values
+from contact_gym.envs.task import FrameTaskEnv
 
 MARK_BODY = "poke_mark"
 
