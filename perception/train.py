@@ -66,6 +66,7 @@ from torch.utils.data import (  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 import contact_gym  # noqa: E402
+from contact_gym.config_checks import check_values  # noqa: E402
 from perception import distributed as pdist  # noqa: E402
 from perception.atomic import atomic_open  # noqa: E402
 from perception.calibrate import DEFAULT_OFFSETS, NetworkOutputs, fit_output_offset  # noqa: E402
@@ -284,6 +285,7 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        check_values(self, positive=("grad_clip",), at_least_zero=("min_delta",))
         for key in ("epochs", "batch_size", "norm_frames"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

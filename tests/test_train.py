@@ -645,3 +645,19 @@ def test_train_cli_names_a_folder_that_is_not_a_dataset(tmp_path, capsys):
         "perception.train: " in err and "manifest.json not found (not a generated dataset?)" in err
     )
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("grad_clip", float("nan"), "must be finite"),
+        ("grad_clip", 0.0, "must be positive"),  # would zero every gradient
+        ("heatmap_sigma", float("nan"), "must be finite"),
+        ("min_delta", -0.01, "must be at least 0"),
+        ("lr", float("inf"), "must be finite"),
+    ],
+)
+def test_train_config_names_a_number_training_could_not_use(field, value, message):
+    with pytest.raises(ValueError, match=rf"TrainConfig\.{field} {message}"):
+        TrainConfig(data="d", **{field: value})
+    assert TrainConfig(data="d", grad_clip=None).grad_clip is None  # None: no clipping
