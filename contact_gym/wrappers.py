@@ -109,6 +109,14 @@ class Im2ContactObservation(gym.ObservationWrapper):
             raise ValueError("top_k must be >= 1")
         if not isinstance(env.observation_space, spaces.Dict):
             raise TypeError("Im2ContactObservation needs a Dict observation space")
+        if len(heatmap_size) != 2 or min(heatmap_size) < 1:
+            raise ValueError(f"heatmap_size must be (rows, cols), each >= 1, got {heatmap_size}")
+        unknown = sorted(set(drop_keys) - set(env.observation_space.spaces))
+        if unknown:
+            raise ValueError(
+                f"drop_keys {unknown} are not in the observation; its keys: "
+                f"{sorted(env.observation_space.spaces)}"
+            )
         self.source, self.heatmap_mode, self.top_k = source, heatmap, int(top_k)
         self.heatmap_size = tuple(int(s) for s in heatmap_size)
         self.drop_keys = tuple(drop_keys)

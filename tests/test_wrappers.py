@@ -102,6 +102,11 @@ def test_wrapper_rejects_bad_arguments():
         Im2ContactObservation(env, crop_size=(130, 50))
     with pytest.raises(ValueError, match="crop_size"):
         Im2ContactObservation(env, crop_size=(0, 50))
+    for size in ((0, 55), (45,), (-1, -1)):
+        with pytest.raises(ValueError, match="heatmap_size must be \\(rows, cols\\), each >= 1"):
+            Im2ContactObservation(env, heatmap_size=size)
+    with pytest.raises(ValueError, match=r"drop_keys \['detph'\] are not in the observation"):
+        Im2ContactObservation(env, drop_keys=("detph",))  # a typo would keep the depth
     env.close()
 
 
