@@ -178,6 +178,13 @@ class IKConfig:
     posture_cost: float = 1e-2
     solver: str = "daqp"
 
+    def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=("max_iters", "dt", "pos_tol", "rot_tol"),
+            at_least_zero=("posture_cost",),
+        )
+
 
 class PandaIK:
     """Solve for arm joint angles that put the EE site at a world pose (robot-only model)."""

@@ -97,6 +97,7 @@ import hdf5plugin  # registers the zstd filter with HDF5: needed to read and wri
 import numpy as np
 import torch
 
+from contact_gym.config_checks import check_values
 from perception.atomic import atomic_open
 
 __all__ = [
@@ -274,6 +275,7 @@ class GenerationConfig:
     task: str | None = None
 
     def __post_init__(self) -> None:
+        check_values(self)  # every number finite
         if self.task is not None and self.task not in TASK_ENVS:
             raise ValueError(
                 f"task must be None (ContactPanda-v0) or one of {sorted(TASK_ENVS)}, "

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from contact_gym.config_checks import check_ranges, check_values
+
 
 @dataclass
 class OUConfig:
@@ -55,6 +57,14 @@ class OUConfig:
     theta_z: float = 1.0
     sigma_z: float = 0.05
     z_mean: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_values(
+            self,
+            positive=("rate_hz",),
+            at_least_zero=("theta_xy", "sigma_xy", "theta_z", "sigma_z"),
+        )
+        check_ranges(self, ("radius_range", "angle_range"))
 
 
 def polar_drift_target(xy: np.ndarray, cfg: OUConfig) -> np.ndarray:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from contact_gym.config_checks import check_values
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
 from policies.scripted import BookPolicyBase
 
@@ -82,6 +83,9 @@ class ReactivePolicyConfig:
     probe_step: float = 0.03
     probe_tol: float = 0.008
     land_depth: float = 0.004
+
+    def __post_init__(self) -> None:
+        check_values(self)  # every number finite
 
 
 class ReactiveBookPolicy(BookPolicyBase):

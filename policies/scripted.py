@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 
 from contact_gym.camera import backproject
+from contact_gym.config_checks import check_values
 from contact_gym.config_overrides import parse_overrides, with_overrides
 from contact_gym.envs.contact_panda import PROPRIO_SLICES
 
@@ -215,6 +216,9 @@ class BookPolicyConfig:
     max_lift: float = 0.04
     edge_margin: float = 0.0015
     feel_frames: int = 1
+
+    def __post_init__(self) -> None:
+        check_values(self)  # every number finite
 
 
 class BookPolicyBase(_TargetPolicy):
@@ -563,6 +567,9 @@ class PushPolicyConfig:
     smoothing: float = 0.5
     stop_distance: float = 0.01
 
+    def __post_init__(self) -> None:
+        check_values(self)  # every number finite
+
 
 class ToolPushPolicy(_TargetPolicy):
     """Push with a stick: go around (above) the object to the pre-push point behind it on the
@@ -698,6 +705,9 @@ class PokePolicyConfig:
     tolerance: float = 0.006
     stall_lag: float = 0.02
     stall_motion: float = 0.002
+
+    def __post_init__(self) -> None:
+        check_values(self)  # every number finite
 
 
 class ToolPokePolicy(_TargetPolicy):
