@@ -332,8 +332,8 @@ class CameraJitterConfig:
     def __post_init__(self) -> None:
         for name in ("trans_std_m", "rot_std_rad"):
             v = float(getattr(self, name))
-            if not v >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+            if not 0.0 <= v < np.inf:
+                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
             setattr(self, name, v)
 
     def apply(self, T_cam_world: np.ndarray, rng: np.random.Generator) -> np.ndarray:

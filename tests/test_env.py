@@ -247,6 +247,9 @@ def test_bad_configuration_is_rejected():
         (control.ImpedanceConfig, "damping_ratio", -1.0, "must be at least 0"),
         (robot.RobotConfig, "torque_limits", np.full(7, -1.0), "must be positive"),
         (robot.RobotConfig, "joint_damping", float("nan"), "must be finite"),
+        (EnvConfig, "heatmap_sigma", float("nan"), "must be finite"),
+        (EnvConfig, "target_low", (0.2, float("-inf"), 0.0), "must be finite"),
+        (EnvConfig, "max_tick_displacement", 0.0, "must be positive"),
     ],
 )
 def test_configs_name_a_number_no_physics_could_use(config, field, value, message):

@@ -34,6 +34,7 @@ from gymnasium import spaces
 from contact_gym import camera as cam
 from contact_gym import contacts as con
 from contact_gym import control, robot, scene
+from contact_gym.config_checks import check_values
 
 OBS_KEYS = ("depth", "rgb", "proprio", "ee_pixel", "held_mask", "target_offset")
 DEFAULT_OBS_KEYS = ("depth", "proprio", "ee_pixel")
@@ -150,6 +151,12 @@ class EnvConfig:
                 "joint_velocity_noise_std must be a finite std >= 0 (rad/s), got "
                 f"{self.joint_velocity_noise_std}"
             )
+        # Last, so that the checks above name a field's own rule first.
+        check_values(
+            self,
+            positive=("max_tick_displacement", "start_tolerance"),
+            at_least_zero=("heatmap_sigma", "visibility_tol", "settle_retries"),
+        )
 
 
 class ContactPandaEnv(gym.Env):
