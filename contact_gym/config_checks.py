@@ -35,7 +35,11 @@ def check_values(
     tuple fields) is NaN or infinite, or one in ``positive`` is not above 0, or one in
     ``at_least_zero`` is below 0 (a tuple or array: each of its numbers)."""
     cls = type(config).__name__
-    for field in dataclasses.fields(config):
+    fields = dataclasses.fields(config)
+    unknown = sorted(set(positive + at_least_zero) - {f.name for f in fields})
+    if unknown:  # a misspelt rule would check nothing
+        raise TypeError(f"check_values: {cls} has no fields {unknown}")
+    for field in fields:
         value = getattr(config, field.name)
         numbers = list(_numbers(value))
         if not all(np.isfinite(v) for v in numbers):

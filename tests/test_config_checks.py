@@ -36,6 +36,8 @@ def test_check_values_reaches_every_number_and_names_the_field():
     ):
         with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
             check_values(_Example(**kwargs), **rules)
+    with pytest.raises(TypeError, match=r"_Example has no fields \['gian'\]"):
+        check_values(_Example(), positive=("gian",))
     with pytest.raises(ValueError, match=r"_Example.limits must be \(low, high\), low <= high"):
         check_ranges(_Example(limits=(3.0, 2.0)), ("limits",))
 
