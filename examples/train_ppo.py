@@ -1221,6 +1221,11 @@ def main(argv: list[str] | None = None) -> dict:
             f"--task {named['task']}: no such registered environment; contact-gym's tasks: "
             f"{', '.join(task_ids())}"
         )
+    if named["task"] == "ContactPanda-v0":
+        parser.error(
+            "--task ContactPanda-v0: the exploration env has no reward or success to learn; "
+            f"contact-gym's tasks: {', '.join(task_ids())}"
+        )
     if named["seed"] < 0:
         parser.error(f"--seed {named['seed']}: must be at least 0 (Gymnasium seeds)")
     out = (

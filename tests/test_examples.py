@@ -63,6 +63,7 @@ def test_train_ppo_names_bad_options_and_env_errors_of_its_subprocesses(
     monkeypatch.chdir(tmp_path)  # the default output folder is under outputs/
     for argv, message in (
         (["--task", "Nope-v0"], "--task Nope-v0: no such registered environment; contact-gym's"),
+        (["--task", "ContactPanda-v0"], "the exploration env has no reward or success to learn"),
         (["--seed", "-1"], "--seed -1: must be at least 0"),
         (["--n-envs", "0"], "--n-envs 0: must be at least 1"),
         (["--image-size", "0", "-3"], "--image-size 0 -3: rows and columns must be at least 1"),
@@ -527,14 +528,17 @@ def test_config_overrides_compare_by_the_values_they_spell():
     assert train_ppo.override_values({"d": "tof"}) == {"d": "tof"}  # not a literal: its text
 
 
-def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys):
+def test_bc_episodes_clone_the_scripted_baseline_before_ppo(tmp_path, capsys, monkeypatch):
+    # A task a user registered has no scripted baseline to clone.
+    custom = gym.spec("BookInsertion-v0")
+    monkeypatch.setitem(gym.registry, "CustomBook-v0", custom)
     out = ["--out", str(tmp_path)]
     base = ["--n-envs", "1", "--eval-episodes", "1", "--no-video"]
     for bad, message in (
         (["--bc-episodes", "2", "--recurrent"], "not with --recurrent"),
         (["--timesteps", "0"], "0 only with --bc-episodes"),
         (["--bc-episodes", "-1"], "--bc-episodes must be at least 0"),
-        (["--task", "ContactPanda-v0", "--bc-episodes", "2"], "no scripted baseline"),
+        (["--task", "CustomBook-v0", "--bc-episodes", "2"], "no scripted baseline"),
         (["--dagger-rounds", "1"], "it needs --bc-episodes"),
         (["--bc-successful-only"], "filters the --bc-episodes demonstrations: it needs them"),
         (["--critic-warmup", "10"], "it needs --bc-episodes or --init-from"),
