@@ -245,8 +245,16 @@ class BookInsertionConfig:
                 "row_friction",
                 "success_max_force",
                 "success_max_tilt",
+                "peak_force_limit",  # or None
+                "on_top_band",
             ),
             at_least_zero=(
+                "max_slide",  # or None
+                "limit_penalty",
+                "slide_weight",
+                "landing_speed_weight",
+                "landing_speed",
+                "landing_band",
                 "gap_x_noise_std",
                 "gap_y_noise_std",
                 "gap_width_noise_std",
@@ -278,19 +286,6 @@ class BookInsertionConfig:
             raise ValueError("insert_depth must be positive and below the row height")
         if self.insert_depth >= self.book_size[2]:
             raise ValueError("insert_depth must be smaller than the held book's height")
-        if self.peak_force_limit is not None and self.peak_force_limit <= 0:
-            raise ValueError("BookInsertionConfig.peak_force_limit must be positive or None")
-        if self.limit_penalty < 0:
-            raise ValueError("BookInsertionConfig.limit_penalty must be at least 0")
-        if self.max_slide is not None and self.max_slide < 0:
-            raise ValueError("BookInsertionConfig.max_slide must be at least 0 or None")
-        if self.slide_weight < 0:
-            raise ValueError("BookInsertionConfig.slide_weight must be at least 0")
-        if self.on_top_band <= 0:
-            raise ValueError("BookInsertionConfig.on_top_band must be positive")
-        for name in ("landing_speed_weight", "landing_speed", "landing_band"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"BookInsertionConfig.{name} must be at least 0")
 
 
 @dataclass

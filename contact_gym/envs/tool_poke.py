@@ -133,8 +133,9 @@ class ToolPokeConfig:
     def __post_init__(self) -> None:
         check_values(
             self,
-            positive=("tool_mass", "tool_friction", "mark_radius"),
+            positive=("tool_mass", "tool_friction", "mark_radius", "success_radius"),
             at_least_zero=(
+                "hold_motion",
                 "min_force",
                 "dist_weight",
                 "height_weight",
@@ -156,9 +157,9 @@ class ToolPokeConfig:
             raise ValueError("ToolPokeConfig: the stick must be longer than grasp_offset")
         if not (0.0 <= self.tilt_range[0] and self.tilt_range[1] < np.pi / 2):
             raise ValueError("ToolPokeConfig.tilt_range must lie in [0, pi/2)")
-        if self.hold_frames < 1 or self.success_radius <= 0 or self.hold_motion < 0:
+        if self.hold_frames < 1:
             raise ValueError(
-                "ToolPokeConfig: hold_frames >= 1, success_radius > 0, hold_motion >= 0"
+                f"ToolPokeConfig.hold_frames must be at least 1, got {self.hold_frames}"
             )
 
 

@@ -136,6 +136,7 @@ class ToolPushConfig:
                 "object_friction_range",
                 "reach",
                 "goal_radius",
+                "success_tolerance",
             ),
             at_least_zero=(
                 "object_noise_std",
@@ -163,8 +164,6 @@ class ToolPushConfig:
                 raise ValueError(f"ToolPushConfig.object_shapes: unknown shape {shape!r}")
         if not self.object_shapes:
             raise ValueError("ToolPushConfig.object_shapes must not be empty")
-        if self.success_tolerance <= 0:
-            raise ValueError("ToolPushConfig.success_tolerance must be positive")
 
 
 class ToolPushEnv(FrameTaskEnv):
