@@ -39,8 +39,9 @@ from perception.ablate import (  # noqa: E402
     build_test_sets,
     markdown_table,
 )
-from perception.checkpoint import Checkpoint, CheckpointError, load_checkpoint  # noqa: E402
-from perception.data import CorruptDataError, Manifest, shared_episodes  # noqa: E402
+from perception.checkpoint import Checkpoint, load_checkpoint  # noqa: E402
+from perception.cli import INPUT_ERRORS  # noqa: E402
+from perception.data import Manifest, shared_episodes  # noqa: E402
 from perception.metrics import (  # noqa: E402
     FALSE_POSITIVE_KINDS,
     MetricsConfig,
@@ -310,7 +311,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.no_progress,
             breakdown=args.breakdown,
         )
-    except (ValueError, FileNotFoundError, CheckpointError, CorruptDataError) as e:
+    except (ValueError, *INPUT_ERRORS) as e:  # returned, not raised: main's status
         print(f"perception.evaluate: {e}", file=sys.stderr)
         return 2
     if args.out:
