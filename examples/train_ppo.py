@@ -262,6 +262,14 @@ def config_changes(
     return [key for key in fields if getattr(before, key) != getattr(after, key)]
 
 
+class EvalOnlyMismatch(ValueError):
+    """An ``--eval-only`` option that does not fit the agent it would evaluate.
+
+    A ``ValueError`` for code that calls :func:`main`; run as a script, the message is a
+    usage error (exit status 2), not a traceback.
+    """
+
+
 def fill_from_training(args, trained: dict, out: Path) -> None:
     """Complete ``--eval-only`` options from the training's record (its eval.json).
 
@@ -269,12 +277,12 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
     held-out evaluation seeds), the contact source and, for the same ``model`` source, its
     map and weights. Typed options that would feed the agent other observations than it
     was trained on (another task or camera size, another heatmap window, contacts for an
-    agent trained without them) raise ``ValueError``; another contact source is allowed
+    agent trained without them) raise :class:`EvalOnlyMismatch`; another contact source is allowed
     (the result is stored apart). Without an eval.json the training defaults apply.
     """
     task = trained.get("task")
     if args.task is not None and task is not None and args.task != task:
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--task {args.task}: the agent in {out} was trained on {task} (eval.json), whose "
             "observations it expects; evaluate it there"
         )
@@ -288,14 +296,14 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
         if value is None:
             setattr(args, key, recorded)
         elif tuple(value) != recorded:
-            raise ValueError(
+            raise EvalOnlyMismatch(
                 f"{flag} {value[0]} {value[1]}: the agent in {out} was trained with "
                 f"{recorded[0]}x{recorded[1]} (eval.json), and its EE pixel and contact "
                 "heatmap are in image pixels; evaluate with that"
             )
     trained_stack = int(trained.get("frame_stack", 1))
     if args.frame_stack is not None and args.frame_stack != trained_stack:
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--frame-stack {args.frame_stack}: the agent in {out} was trained on "
             f"{trained_stack} stacked frames (eval.json); evaluate it with that"
         )
@@ -305,14 +313,14 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
     for key, trained_as in SWITCH_SETTINGS.items():
         recorded = bool(trained.get(key, False))
         if getattr(args, key) and not recorded:
-            raise ValueError(
+            raise EvalOnlyMismatch(
                 f"--{key.replace('_', '-')}: the agent in {out} was trained {trained_as} "
                 "(eval.json); evaluate it without the flag"
             )
         setattr(args, key, recorded)
     trained_residual = trained.get("residual")
     if args.residual is not None and args.residual != trained_residual:
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--residual {args.residual}: the agent in {out} was trained "
             + (
                 "acting alone"
@@ -333,7 +341,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             args.task or task or TRAINING_DEFAULTS["task"]
         )
     if config_changes(registered_task, trained_config, typed_config, "--task-config"):
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--task-config {args.task_config}: the agent in {out} was trained on "
             f"{trained_config or 'the registered config'} (eval.json); evaluate it there"
         )
@@ -341,7 +349,7 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
     sensors = config_changes(registered_env, trained_env, typed, "--env-config")
     other = sorted(set(sensors) - set(SENSOR_FIELDS))
     if other:
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--env-config {typed}: the agent in {out} was trained on "
             f"{trained_env or 'the registered env config'} (eval.json); of its fields only the "
             f"sensors' ({', '.join(SENSOR_FIELDS)}) may differ in an evaluation, not {other}"
@@ -353,13 +361,13 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             setattr(args, key, trained.get(key, TRAINING_DEFAULTS[key]))
     trained_contact = trained.get("contact", args.contact)
     if (trained_contact == "none") != (args.contact == "none"):
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--contact {args.contact}: the agent in {out} was trained with --contact "
             f"{trained_contact}; an agent trained with contact observations needs a source of "
             "them (ground_truth or model), one trained without needs --contact none"
         )
     if args.model_weights is not None and args.contact != "model":
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--model-weights needs --contact model; the agent in {out} was trained with "
             f"--contact {trained_contact}: pass --contact model to feed it the model's contacts"
         )
@@ -400,12 +408,12 @@ def evaluate_saved(args, out: Path) -> dict:
     trained_env = dict(trained.get("env_config") or {})
     sensors = {k: args.env_config[k] for k in changed_fields(trained_env, args.env_config)}
     if args.blind_contacts and trained_contact == "none":
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--blind-contacts: the agent in {out} was trained with --contact none; it has no "
             "contact observations to blank"
         )
     if args.blind_contacts and args.residual is not None:
-        raise ValueError(
+        raise EvalOnlyMismatch(
             f"--blind-contacts: the agent in {out} corrects a scripted baseline (--residual "
             f"{args.residual}), which would still read the contacts; it blanks an agent's "
             "contacts only where the agent acts alone"
@@ -1231,6 +1239,14 @@ def main(argv: list[str] | None = None) -> dict:
     out = (
         args.out or Path("outputs") / f"ppo_{named['task']}_{named['contact']}_seed{named['seed']}"
     )
+    if args.eval_only:
+        # Before the folder is made: a mistyped --out must not leave an empty one behind.
+        missing = [name for name in ("model.zip", "vecnormalize.pkl") if not (out / name).is_file()]
+        if missing:
+            parser.error(
+                f"--eval-only: {out} has no {' and no '.join(missing)}; it needs the --out "
+                "folder of a training run"
+            )
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
 
@@ -1377,5 +1393,14 @@ def main(argv: list[str] | None = None) -> dict:
     return result
 
 
+def cli(argv: list[str] | None = None) -> dict:
+    """:func:`main` as the command line runs it: a mismatched ``--eval-only`` option is a
+    usage error that names it (exit status 2)."""
+    try:
+        return main(argv)
+    except EvalOnlyMismatch as err:
+        build_parser().error(str(err))
+
+
 if __name__ == "__main__":
-    main()
+    cli()

@@ -72,6 +72,12 @@ def test_train_ppo_names_bad_options_and_env_errors_of_its_subprocesses(
             train_ppo.main(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err
         assert not (tmp_path / "outputs").exists()  # no output folder for a run refused
+    nowhere = tmp_path / "nowhere"  # --eval-only of a folder no training wrote
+    with pytest.raises(SystemExit) as stop:
+        train_ppo.main(["--eval-only", "--out", str(nowhere)])
+    assert stop.value.code == 2
+    assert "has no model.zip and no vecnormalize.pkl" in capsys.readouterr().err
+    assert not nowhere.exists()
     # An env that fails to build in the training's subprocesses: its own error, not the
     # broken pipe SB3 reports.
     with pytest.raises(SystemExit) as stop:
@@ -80,7 +86,7 @@ def test_train_ppo_names_bad_options_and_env_errors_of_its_subprocesses(
     assert "crop_size must be (rows, cols) within the 120x160 image" in capsys.readouterr().err
 
 
-def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
+def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch, capsys):
     result = train_ppo.main(
         [*TINY_RUN, "--n-envs", "1", "--eval-episodes", "1", "--out", str(tmp_path)]
     )
@@ -117,8 +123,14 @@ def test_train_ppo_trains_evaluates_and_saves(tmp_path, monkeypatch):
         ["--eval-only", "--eval-episodes", "1", "--no-video", "--out", str(tmp_path)]
     )
     assert third["bf16"] is False and third["train_bf16"] is False
+    refused = ["--eval-only", "--observe-target", "--no-video", "--out", str(tmp_path)]
     with pytest.raises(ValueError, match="trained without obs\\['target_offset'\\]"):
-        train_ppo.main(["--eval-only", "--observe-target", "--no-video", "--out", str(tmp_path)])
+        train_ppo.main(refused)
+    # Run as a script, the same mismatch is a usage error that names it, not a traceback.
+    with pytest.raises(SystemExit) as stop:
+        train_ppo.cli(refused)
+    assert stop.value.code == 2
+    assert "--observe-target: the agent in" in capsys.readouterr().err
 
 
 def test_observe_target_is_recorded_and_kept_by_eval_only(tmp_path):
