@@ -34,6 +34,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from contact_gym.config_checks import check_values
 from perception.atomic import atomic_open
 from perception.metrics import match
 from perception.model import crop_window
@@ -77,19 +78,16 @@ class FigureConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if (
-            self.contact_frames < 0
-            or self.free_frames < 0
-            or self.contact_frames + self.free_frames < 1
-        ):
+        check_values(
+            self,
+            positive=("crop_size", "scale", "flow_full_px", "prob_full"),
+            at_least_zero=("contact_frames", "free_frames", "seed"),
+        )
+        if self.contact_frames + self.free_frames < 1:
             raise ValueError(
                 "need at least one frame: contact_frames and free_frames are counts >= 0, got "
                 f"{self.contact_frames} and {self.free_frames}"
             )
-        if self.scale < 1:
-            raise ValueError(f"scale must be >= 1, got {self.scale}")
-        if not (self.flow_full_px > 0 and self.prob_full > 0):
-            raise ValueError("flow_full_px and prob_full must be > 0")
 
 
 def select_frames(dataset: Any, contact_frames: int, free_frames: int, seed: int) -> list[int]:

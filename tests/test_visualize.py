@@ -60,6 +60,15 @@ def test_frames_drawn_with_and_without_contacts(data_and_model) -> None:
         select_frames(ds, 1000, 0, seed=0)
     with pytest.raises(ValueError, match="at least one frame"):
         FigureConfig(contact_frames=0, free_frames=0)
+    for field, value, rule in (
+        ("crop_size", (0, 110), "positive"),
+        ("scale", 0, "positive"),
+        ("prob_full", float("nan"), "finite"),
+        ("free_frames", -1, "at least 0"),
+        ("seed", -2, "at least 0"),
+    ):
+        with pytest.raises(ValueError, match=f"FigureConfig.{field} must be {rule}"):
+            FigureConfig(**{field: value})
 
 
 def test_cli_writes_the_png_and_rejects_a_model_of_another_image_size(data_and_model, tmp_path):
