@@ -53,3 +53,24 @@ def test_the_checker_sees_a_broken_anchor_and_file(tmp_path):
         " [f](https://example.org/#x)\n"
     )
     assert broken_links(page) == ["#gone (no such anchor)", "nowhere.md (no such file)"]
+
+
+def test_the_layout_names_every_module_and_example():
+    """The README's Layout section is where a newcomer finds a module's job: a module added
+    without a line there is hard to find."""
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout") :]
+    layout = layout[: layout.index("\n## ", 1)]
+    modules = [
+        path
+        for package in ("contact_gym", "perception", "policies", "examples")
+        for path in sorted((ROOT / package).rglob("*.py"))
+        if path.name != "__init__.py"
+    ]
+    assert len(modules) > 40  # the packages were found
+    unnamed = [
+        str(p.relative_to(ROOT))
+        for p in modules
+        if not re.search(rf"[`/]{re.escape(p.name)}`", layout)  # `name.py` or `package/name.py`
+    ]
+    assert not unnamed, f"README Layout does not name {unnamed}"
