@@ -54,6 +54,7 @@ from policies.agent_env import (
     vector_keys,
 )
 from policies.asymmetric import AsymmetricPolicy
+from policies.checkpoints import Checkpoint, PeriodicCheckpoint, latest_checkpoint
 from policies.evaluation import evaluate_policy
 from policies.extractors import ContactFeaturesExtractor, set_bf16
 from policies.imitation import (
@@ -699,6 +700,72 @@ def continue_from(init: Path, venv, args, out: Path) -> tuple[PPO | RecurrentPPO
     return model, stats
 
 
+#: Options a --resume may change from the interrupted run's: how long it trains in all and
+#: how it is evaluated and checkpointed, not what or how it learns.
+RESUME_FREE_OPTIONS = (
+    "timesteps",
+    "eval_episodes",
+    "no_video",
+    "out",
+    "resume",
+    "checkpoint_every",
+    "bf16",
+)
+#: Options whose state lives outside the saved agent (demonstrations, a value-head warm-up,
+#: the best policy so far, the agent trained on): a run with them cannot be resumed.
+NOT_RESUMABLE_OPTIONS = ("bc_episodes", "critic_warmup", "select_best", "init_from")
+
+
+def resume_settings(args) -> dict:
+    """The options a --resume must share with the run it resumes (JSON values)."""
+    settings = {}
+    for key, value in sorted(vars(args).items()):
+        if key in RESUME_FREE_OPTIONS:
+            continue
+        if isinstance(value, Path):
+            value = str(value)
+        elif isinstance(value, tuple):
+            value = list(value)
+        settings[key] = value
+    return json.loads(json.dumps(settings))  # as run.json reads back (tuples as lists)
+
+
+def resume_checkpoint(
+    args, settings: dict, out: Path, parser: argparse.ArgumentParser
+) -> Checkpoint:
+    """``--resume``: the latest checkpoint in ``out/checkpoints``, checked against this
+    run's options (``settings``: :func:`resume_settings`; a usage error naming what does
+    not fit)."""
+    used = [key for key in NOT_RESUMABLE_OPTIONS if getattr(args, key)]
+    if used:
+        parser.error(
+            f"--resume: a run with --{used[0].replace('_', '-')} keeps state outside the saved "
+            "agent and cannot be resumed"
+        )
+    try:
+        checkpoint = latest_checkpoint(out / "checkpoints")
+    except ValueError as err:
+        parser.error(f"--resume: {err}")
+    if checkpoint is None:
+        parser.error(
+            f"--resume: {out / 'checkpoints'} holds no checkpoint (a run writes them with "
+            "--checkpoint-every)"
+        )
+    theirs, mine = checkpoint.record.get("settings", {}), settings
+    differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    if differ:
+        parser.error(
+            f"--resume: {checkpoint.path} was trained with other options: "
+            + ", ".join(f"{k}={theirs.get(k)!r} (now {mine.get(k)!r})" for k in differ)
+        )
+    if checkpoint.timesteps > args.timesteps:
+        parser.error(
+            f"--resume: {checkpoint.path} has trained {checkpoint.timesteps} steps, more than "
+            f"--timesteps {args.timesteps}"
+        )
+    return checkpoint
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line of :func:`main` (options left out parse as None: see there)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -1036,6 +1103,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="--select-best: env steps (all envs together) between scorings (default 10000)",
     )
     parser.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="write a checkpoint (the agent and its normalization) to --out/checkpoints/ "
+        "every STEPS env steps (all envs together), each complete or absent, the older "
+        "deleted, so that an interrupted run can go on with --resume (default 0: none)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on from the latest checkpoint in --out/checkpoints/ (--checkpoint-every) "
+        "to --timesteps in all; the other options must be the interrupted run's. Continues "
+        "the step-size schedule and the normalization statistics; the envs restart their "
+        "episodes, so the result is not bit for bit an uninterrupted run's",
+    )
+    parser.add_argument(
         "--bf16",
         action="store_true",
         help="run the features extractor's heatmap CNN under bfloat16 autocast (cloning, "
@@ -1194,6 +1278,10 @@ def main(argv: list[str] | None = None) -> dict:
             f"--batch-size {args.batch_size} is more than a rollout holds (--n-steps "
             f"{args.n_steps} x --n-envs {args.n_envs} = {args.n_steps * args.n_envs} frames)"
         )
+    if args.checkpoint_every < 0:
+        parser.error(f"--checkpoint-every {args.checkpoint_every}: must be at least 0 (0: none)")
+    if args.resume and args.eval_only:
+        parser.error("--resume goes on training; --eval-only takes a trained agent")
     if args.bc_episodes and args.eval_only:
         parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
     if args.blind_contacts and not args.eval_only:
@@ -1272,8 +1360,13 @@ def main(argv: list[str] | None = None) -> dict:
             init_configs = check_init_from(args.init_from, args)
         except (ValueError, FileNotFoundError) as err:
             parser.error(str(err))
+    settings = resume_settings(args)  # before anything below could change args
+    checkpoint = resume_checkpoint(args, settings, out, parser) if args.resume else None
     venv = training_vec_env(args, parser)
-    if args.init_from is not None:
+    if checkpoint is not None:
+        model, venv = continue_from(checkpoint.path, venv, args, out)
+        print(f"--resume: from {checkpoint.path} ({checkpoint.timesteps} steps trained)")
+    elif args.init_from is not None:
         model, venv = continue_from(args.init_from, venv, args, out)
     else:
         model, venv = new_agent(venv, args, out)
@@ -1306,8 +1399,19 @@ def main(argv: list[str] | None = None) -> dict:
             venv,
         )
         callbacks.append(selector)
-    if args.timesteps:
-        model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=callbacks or None)
+    if args.checkpoint_every:
+        callbacks.append(
+            PeriodicCheckpoint(args.checkpoint_every, out / "checkpoints", {"settings": settings})
+        )
+    done = checkpoint.timesteps if checkpoint is not None else 0
+    if args.timesteps > done:
+        # A resumed run keeps its step count, so the step-size schedule goes on from there.
+        model.learn(
+            total_timesteps=args.timesteps - done,
+            progress_bar=True,
+            callback=callbacks or None,
+            reset_num_timesteps=checkpoint is None,
+        )
     if selector is not None:
         selector.restore()
         print(
@@ -1364,6 +1468,8 @@ def main(argv: list[str] | None = None) -> dict:
         n_epochs=args.n_epochs,
         freeze_normalization=args.freeze_normalization,
         critic_warmup=args.critic_warmup,
+        checkpoint_every=args.checkpoint_every or None,
+        resumed_from=None if checkpoint is None else checkpoint.timesteps,
         critic_warmup_updates=None if warmup is None else warmup.updates,
         selection=None if selector is None else {"episodes": args.select_best, **selector.record()},
         init_from=None if args.init_from is None else str(args.init_from),
@@ -1387,7 +1493,9 @@ def main(argv: list[str] | None = None) -> dict:
     print(
         f"{args.task} contact={args.contact}: success {result['success_rate']:.0%} "
         f"(mean action: {result['success_rate_mean_action']:.0%}) over "
-        f"{args.eval_episodes} held-out seeds; trained {args.timesteps} steps in {train_s:.0f} s;"
+        f"{args.eval_episodes} held-out seeds; trained {args.timesteps} steps"
+        + ("" if checkpoint is None else f" (resumed at {checkpoint.timesteps})")
+        + f" in {train_s:.0f} s;"
         f" wrote {out}"
     )
     return result

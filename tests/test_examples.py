@@ -989,3 +989,47 @@ def test_eval_episodes_outside_one_training_seeds_held_out_seeds_is_refused(
         train_ppo.main([*TINY_RUN, "--eval-episodes", episodes, "--out", str(tmp_path)])
     assert "--eval-episodes must be in [1, 1000]" in capsys.readouterr().err
     assert not (tmp_path / "model.zip").exists()
+
+
+def test_an_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch, capsys):
+    """--checkpoint-every writes the agent between rollouts; a run killed after one goes on
+    from it with --resume, to the same total of steps and the same step-size schedule."""
+    out = ["--out", str(tmp_path)]
+    run = ["--n-envs", "1", "--n-steps", "32", "--batch-size", "32", "--n-epochs", "1"]
+    run += ["--lr-schedule", "linear", "--eval-episodes", "1", "--no-video", "--timesteps", "96"]
+    updates = []
+    train = PPO.train
+
+    def killed_at_the_second_update(self):
+        updates.append(self.num_timesteps)
+        if len(updates) == 2:
+            raise KeyboardInterrupt
+        train(self)
+
+    monkeypatch.setattr(PPO, "train", killed_at_the_second_update)
+    with pytest.raises(KeyboardInterrupt):
+        train_ppo.main([*run, "--checkpoint-every", "32", *out])
+    monkeypatch.undo()
+    assert updates == [32, 64]
+    # Killed before its end: no agent in --out, the checkpoint of step 32 in its folder.
+    assert not (tmp_path / "model.zip").exists()
+    assert [p.name for p in (tmp_path / "checkpoints").iterdir()] == ["step_32"]
+    for argv, message in (
+        ([*run, "--learning-rate", "1e-4"], "learning_rate=0.0003 (now 0.0001)"),
+        ([*run, "--bc-episodes", "2"], "a run with --bc-episodes keeps state outside"),
+        ([*run[:-1], "16"], "has trained 32 steps, more than --timesteps 16"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            train_ppo.main([*argv, "--resume", *out])
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        train_ppo.main([*run, "--resume", "--out", str(tmp_path / "elsewhere")])
+    assert "holds no checkpoint (a run writes them with --checkpoint-every)" in (
+        capsys.readouterr().err
+    )
+    result = train_ppo.main([*run, "--resume", *out])
+    assert result["timesteps"] == 96 and result["resumed_from"] == 32
+    saved = PPO.load(tmp_path / "model.zip", device="cpu")
+    # The step count went on from 32, so the linear schedule reached its end at 96 steps.
+    assert saved.num_timesteps == 96 and saved._total_timesteps == 96
+    assert saved._current_progress_remaining == pytest.approx(0.0)
