@@ -718,16 +718,9 @@ NOT_RESUMABLE_OPTIONS = ("bc_episodes", "critic_warmup", "select_best", "init_fr
 
 def resume_settings(args) -> dict:
     """The options a --resume must share with the run it resumes (JSON values)."""
-    settings = {}
-    for key, value in sorted(vars(args).items()):
-        if key in RESUME_FREE_OPTIONS:
-            continue
-        if isinstance(value, Path):
-            value = str(value)
-        elif isinstance(value, tuple):
-            value = list(value)
-        settings[key] = value
-    return json.loads(json.dumps(settings))  # as run.json reads back (tuples as lists)
+    settings = {k: v for k, v in sorted(vars(args).items()) if k not in RESUME_FREE_OPTIONS}
+    # As run.json reads it back: tuples as lists, paths as strings.
+    return json.loads(json.dumps(settings, default=str))
 
 
 def resume_checkpoint(
@@ -1360,7 +1353,8 @@ def main(argv: list[str] | None = None) -> dict:
             init_configs = check_init_from(args.init_from, args)
         except (ValueError, FileNotFoundError) as err:
             parser.error(str(err))
-    settings = resume_settings(args)  # before anything below could change args
+    # Taken before anything below could change args.
+    settings = resume_settings(args) if args.resume or args.checkpoint_every else {}
     checkpoint = resume_checkpoint(args, settings, out, parser) if args.resume else None
     venv = training_vec_env(args, parser)
     if checkpoint is not None:
