@@ -31,6 +31,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 from policies.agent_env import AGENT_ENV_OPTIONS, default_image_size, make_agent_env
+from policies.checkpoints import CHECKPOINT_FILES
 from policies.evaluation import evaluate_policy, space_mismatch
 from policies.extractors import set_bf16
 
@@ -172,7 +173,10 @@ def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
     ----------
     directory : str or Path
         The training's ``--out``: it holds ``model.zip``, ``vecnormalize.pkl`` and
-        ``eval.json``.
+        ``eval.json``. Or one of its checkpoints (``--out/checkpoints/step_<n>``, written
+        with ``--checkpoint-every``), whose ``run.json`` stands for ``eval.json``: the
+        record then holds the settings and ``timesteps_done`` but no held-out seeds, so
+        :meth:`SavedAgent.evaluate` needs ``seeds``.
     bf16 : bool
         Run the heatmap CNN under bfloat16 autocast (a compute setting; fast only on CPUs
         with bfloat16 units).
@@ -187,15 +191,23 @@ def load_agent(directory: str | Path, *, bf16: bool = False) -> SavedAgent:
     """
     directory = Path(directory)
     missing = [name for name in AGENT_FILES if not (directory / name).is_file()]
-    if missing:
+    is_checkpoint = all((directory / name).is_file() for name in CHECKPOINT_FILES)
+    if missing and not is_checkpoint:
         raise FileNotFoundError(
             f"{directory} is not a saved agent: it lacks {', '.join(missing)} (the files "
-            "examples/train_ppo.py writes to its --out)"
+            "examples/train_ppo.py writes to its --out; a checkpoint folder of its "
+            f"--checkpoint-every holds {', '.join(CHECKPOINT_FILES)})"
         )
-    record = json.loads((directory / "eval.json").read_text())
+    if missing:  # a checkpoint: its run.json holds the training's settings
+        source = directory / "run.json"
+        run = json.loads(source.read_text())
+        record = {**run.get("settings", {}), "timesteps_done": run.get("timesteps_done")}
+    else:
+        source = directory / "eval.json"
+        record = json.loads(source.read_text())
     absent = [key for key in ("task", "contact") if key not in record]
     if absent:
-        raise ValueError(f"{directory / 'eval.json'} does not record {absent}")
+        raise ValueError(f"{source} does not record {absent}")
     algorithm = RecurrentPPO if record.get("recurrent") else PPO
     model = algorithm.load(directory / "model.zip", device="cpu")
     set_bf16(model.policy, bf16)

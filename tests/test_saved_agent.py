@@ -115,3 +115,26 @@ def test_statistics_of_another_agent_are_refused(trained, tmp_path):
     (mixed / "vecnormalize.pkl").write_bytes(pickle.dumps({"not": "stats"}))
     with pytest.raises(ValueError, match="holds a dict, not the VecNormalize"):
         load_agent(mixed)
+
+
+def test_a_checkpoint_of_a_training_loads_as_an_agent(tmp_path):
+    """A --checkpoint-every folder loads with its run.json as the record; the one of a
+    training's end is the agent the training saved."""
+    out = tmp_path / "run"
+    train_ppo.main(
+        ["--task", "ToolPoke-v0", "--timesteps", "64", "--n-steps", "32", "--batch-size", "32"]
+        + ["--n-envs", "1", "--checkpoint-every", "32", "--eval-episodes", "1", "--no-video"]
+        + ["--out", str(out)]
+    )
+    checkpoint = load_agent(out / "checkpoints" / "step_64")
+    final = load_agent(out)
+    assert checkpoint.task == "ToolPoke-v0" and checkpoint.record["timesteps_done"] == 64
+    assert checkpoint.model.num_timesteps == 64
+    with pytest.raises(ValueError, match="records none"):
+        checkpoint.evaluate()  # no held-out seeds in a checkpoint's record
+    result = checkpoint.evaluate(seeds=final.record["seeds"])
+    assert result["successes"] == final.record["successes"]
+    obs, _ = checkpoint.make_env().reset(seed=3)
+    np.testing.assert_array_equal(
+        checkpoint.predict(obs, deterministic=True)[0], final.predict(obs, deterministic=True)[0]
+    )
