@@ -3,7 +3,8 @@
 A checkpoint is a folder ``<directory>/step_<timesteps>/`` holding the agent
 (``model.zip``: the policy, its optimizer state and ``num_timesteps``), the observation
 statistics it acts on (``vecnormalize.pkl``) and ``run.json`` (the timesteps done and
-whatever record the caller passes, e.g. the training's settings). It is written in a
+whatever record the caller passes, e.g. the training's settings, with the package version
+that wrote it). It is written in a
 hidden temporary folder and renamed into place when complete, so a checkpoint folder is
 either whole or absent; after the rename the older checkpoints are deleted. An interrupted
 write leaves only a hidden ``.tmp-*`` folder, which :func:`latest_checkpoint` ignores and the
@@ -23,6 +24,8 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
+
+import contact_gym
 
 #: The files of a checkpoint folder.
 CHECKPOINT_FILES = ("model.zip", "vecnormalize.pkl", "run.json")
@@ -64,7 +67,8 @@ def write_checkpoint(
         os.chmod(tmp, 0o777 & ~_umask())  # what mkdir would give, not mkdtemp's 0o700
         model.save(tmp / "model.zip")
         normalization.save(str(tmp / "vecnormalize.pkl"))
-        (tmp / "run.json").write_text(json.dumps({**record, "timesteps_done": steps}, indent=1))
+        run = {**record, "timesteps_done": steps, "package_version": contact_gym.__version__}
+        (tmp / "run.json").write_text(json.dumps(run, indent=1))
         final = directory / f"step_{steps}"
         if final.exists():
             shutil.rmtree(final)

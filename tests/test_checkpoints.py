@@ -10,6 +10,7 @@ import pytest
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+import contact_gym
 from policies.checkpoints import PeriodicCheckpoint, latest_checkpoint, write_checkpoint
 
 
@@ -32,7 +33,11 @@ def test_write_keeps_only_the_latest_and_latest_finds_it(agent, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["step_64"]
     found = latest_checkpoint(tmp_path)
     assert found.path == second and found.timesteps == 64
-    assert found.record == {"settings": {"seed": 0}, "timesteps_done": 64}
+    assert found.record == {
+        "settings": {"seed": 0},
+        "timesteps_done": 64,
+        "package_version": contact_gym.__version__,
+    }
     loaded = PPO.load(found.path / "model.zip", device="cpu")
     assert loaded.num_timesteps == 64
     stats = VecNormalize.load(str(found.path / "vecnormalize.pkl"), venv)
