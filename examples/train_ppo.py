@@ -23,6 +23,7 @@ import dataclasses
 import json
 import os
 import re
+import sys
 import time
 from pathlib import Path
 
@@ -1399,13 +1400,27 @@ def main(argv: list[str] | None = None) -> dict:
         )
     done = checkpoint.timesteps if checkpoint is not None else 0
     if args.timesteps > done:
-        # A resumed run keeps its step count, so the step-size schedule goes on from there.
-        model.learn(
-            total_timesteps=args.timesteps - done,
-            progress_bar=True,
-            callback=callbacks or None,
-            reset_num_timesteps=checkpoint is None,
-        )
+        try:
+            # A resumed run keeps its step count, so the step-size schedule goes on from there.
+            model.learn(
+                total_timesteps=args.timesteps - done,
+                progress_bar=True,
+                callback=callbacks or None,
+                reset_num_timesteps=checkpoint is None,
+            )
+        except KeyboardInterrupt:
+            saved = latest_checkpoint(out / "checkpoints") if args.checkpoint_every else None
+            print(
+                f"\ninterrupted at step {model.num_timesteps}; "
+                + (
+                    "no checkpoint was written (--checkpoint-every)"
+                    if saved is None
+                    else f"the latest checkpoint is {saved.path}: the same command with "
+                    "--resume goes on from it"
+                ),
+                file=sys.stderr,
+            )
+            raise
     if selector is not None:
         selector.restore()
         print(
@@ -1497,11 +1512,14 @@ def main(argv: list[str] | None = None) -> dict:
 
 def cli(argv: list[str] | None = None) -> dict:
     """:func:`main` as the command line runs it: a mismatched ``--eval-only`` option is a
-    usage error that names it (exit status 2)."""
+    usage error that names it (exit status 2), an interrupt ends with status 130 and the
+    note of what it left (no traceback)."""
     try:
         return main(argv)
     except EvalOnlyMismatch as err:
         build_parser().error(str(err))
+    except KeyboardInterrupt:
+        sys.exit(130)  # what was saved has been said; a traceback would bury it
 
 
 if __name__ == "__main__":

@@ -1011,6 +1011,7 @@ def test_an_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypat
         train_ppo.main([*run, "--checkpoint-every", "32", *out])
     monkeypatch.undo()
     assert updates == [32, 64]
+    assert "the latest checkpoint is" in capsys.readouterr().err  # and how to go on from it
     # Killed before its end: no agent in --out, the checkpoint of step 32 in its folder.
     assert not (tmp_path / "model.zip").exists()
     assert [p.name for p in (tmp_path / "checkpoints").iterdir()] == ["step_32"]
