@@ -68,6 +68,7 @@ from policies.imitation import (
     collect_demonstrations,
     dagger,
 )
+from policies.progress import ProgressLog
 from policies.reactive import ReactiveBookPolicy
 from policies.saved_agent import load_normalization
 from policies.scripted import SCRIPTED_POLICIES, BookPolicyBase
@@ -1398,13 +1399,17 @@ def main(argv: list[str] | None = None) -> dict:
         callbacks.append(
             PeriodicCheckpoint(args.checkpoint_every, out / "checkpoints", {"settings": settings})
         )
+    # SB3's bar draws only on a terminal: written to a log, a line a minute instead.
+    on_terminal = sys.stderr.isatty()
+    if not on_terminal:
+        callbacks.append(ProgressLog(every_s=60.0))
     done = checkpoint.timesteps if checkpoint is not None else 0
     if args.timesteps > done:
         try:
             # A resumed run keeps its step count, so the step-size schedule goes on from there.
             model.learn(
                 total_timesteps=args.timesteps - done,
-                progress_bar=True,
+                progress_bar=on_terminal,
                 callback=callbacks or None,
                 reset_num_timesteps=checkpoint is None,
             )

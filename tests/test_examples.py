@@ -1030,6 +1030,8 @@ def test_an_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypat
     )
     result = train_ppo.main([*run, "--resume", *out])
     assert result["timesteps"] == 96 and result["resumed_from"] == 32
+    # Not on a terminal (pytest's capture): progress as log lines, not a progress bar.
+    assert "96/96 steps (100%)" in capsys.readouterr().err
     saved = PPO.load(tmp_path / "model.zip", device="cpu")
     # The step count went on from 32, so the linear schedule reached its end at 96 steps.
     assert saved.num_timesteps == 96 and saved._total_timesteps == 96
