@@ -1036,3 +1036,13 @@ def test_an_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypat
     # The step count went on from 32, so the linear schedule reached its end at 96 steps.
     assert saved.num_timesteps == 96 and saved._total_timesteps == 96
     assert saved._current_progress_remaining == pytest.approx(0.0)
+
+
+def test_the_command_line_ends_an_interrupt_with_status_130(monkeypatch):
+    def interrupted(argv=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_ppo, "main", interrupted)
+    with pytest.raises(SystemExit) as stop:
+        train_ppo.cli([])
+    assert stop.value.code == 130
