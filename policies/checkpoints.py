@@ -26,6 +26,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
 import contact_gym
+from perception.atomic import current_umask
 
 #: The files of a checkpoint folder.
 CHECKPOINT_FILES = ("model.zip", "vecnormalize.pkl", "run.json")
@@ -64,7 +65,7 @@ def write_checkpoint(
     steps = int(model.num_timesteps)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-step_{steps}-", dir=directory))
     try:
-        os.chmod(tmp, 0o777 & ~_umask())  # what mkdir would give, not mkdtemp's 0o700
+        os.chmod(tmp, 0o777 & ~current_umask())  # what mkdir would give, not mkdtemp's 0o700
         model.save(tmp / "model.zip")
         normalization.save(str(tmp / "vecnormalize.pkl"))
         run = {**record, "timesteps_done": steps, "package_version": contact_gym.__version__}
@@ -81,12 +82,6 @@ def write_checkpoint(
         if match and int(match.group(1)) != steps:
             shutil.rmtree(older, ignore_errors=True)
     return final
-
-
-def _umask() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return umask
 
 
 def latest_checkpoint(directory: str | os.PathLike) -> Checkpoint | None:
