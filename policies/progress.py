@@ -59,9 +59,12 @@ class ProgressLog(BaseCallback):
         self._last = now
         steps = int(self.model.num_timesteps)
         rate = (steps - self._start_steps) / max(now - self._t0, 1e-9)
-        left = (self._total - steps) / rate if rate > 0 else float("inf")
+        # SB3 collects whole rollouts, so a run ends past its total (40,960 of 40,000): the
+        # count stays the true one, the fraction and the time left stop at done.
+        left = max(self._total - steps, 0) / rate if rate > 0 else float("inf")
+        done = min(steps / max(self._total, 1), 1.0)
         line = (
-            f"{steps:,}/{self._total:,} steps ({steps / max(self._total, 1):.0%}), "
+            f"{steps:,}/{self._total:,} steps ({done:.0%}), "
             f"{rate:.1f} steps/s, {_duration(left)} left"
         )
         successes = self.model.ep_success_buffer

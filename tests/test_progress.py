@@ -29,3 +29,15 @@ def test_lines_tell_steps_rate_time_left_and_recent_successes():
     log._print()
     assert log.lines[-1].endswith("success 75% of the last 4 episodes")
     venv.close()
+
+
+def test_a_run_that_ends_past_its_total_reads_100_percent_and_nothing_left():
+    # SB3 rounds the total up to whole rollouts: 2 rollouts of 32 for a total of 40.
+    venv = DummyVecEnv([lambda: gym.make("Pendulum-v1")])
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    log = ProgressLog(every_s=1e9, stream=io.StringIO())  # only the final line
+    model.learn(total_timesteps=40, callback=log)
+    assert model.num_timesteps == 64
+    assert log.lines == [log.lines[-1]] and log.lines[-1].startswith("64/40 steps (100%), ")
+    assert "0 min left" in log.lines[-1]
+    venv.close()
