@@ -69,6 +69,14 @@ def mean_and_error(values: Sequence[float]) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x)))
 
 
+def paired_lead(ground_truth: Sequence[float], none: Sequence[float]) -> float:
+    """Ground truth's mean lead over ``none``, points, on the training seeds both ran: a
+    line lists its seeds from seed 0, so the first ``min`` of each (a source with more
+    seeds would otherwise compare other seeds' draws)."""
+    n = min(len(ground_truth), len(none))
+    return float(np.mean(np.subtract(ground_truth[:n], none[:n])))
+
+
 def one_decimal(x: float) -> str:
     """``x`` to one decimal, halves rounded up as tables do (``format`` rounds 67.25, a
     mean of four whole percentages, to even: 67.2)."""
@@ -193,14 +201,11 @@ def plot_results(lines: list[ResultLine], out: str | Path = DEFAULT_OUT, dpi: in
                 zorder=4,
             )
         if "ground_truth" in by_source and "none" in by_source:
-            lead = (
-                mean_and_error(by_source["ground_truth"].stochastic)[0]
-                - mean_and_error(by_source["none"].stochastic)[0]
-            )
+            lead = paired_lead(by_source["ground_truth"].stochastic, by_source["none"].stochastic)
             ax.text(
                 101.5,
                 y,
-                f"{lead:+.0f}",
+                f"{Decimal(repr(lead)).quantize(Decimal('1'), rounding=ROUND_HALF_UP):+}",
                 va="center",
                 fontsize=8,
                 color="#2ca02c" if lead >= 20.0 else "black",
@@ -216,7 +221,7 @@ def plot_results(lines: list[ResultLine], out: str | Path = DEFAULT_OUT, dpi: in
     ax.set_xlabel(
         "success over held-out seeds, %\nbar: mean over training seeds ± s.e. (stochastic "
         "policy); dot: a training seed; diamond: the mean action's mean\nlead: ground "
-        "truth minus none, points (green: at least 20)",
+        "truth minus none on the seeds both ran, points (green: at least 20)",
         fontsize=8,
     )
     ax.text(101.5, -0.9, "lead", fontsize=8, va="center")

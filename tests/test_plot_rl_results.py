@@ -45,6 +45,13 @@ def test_summaries_are_the_mean_and_standard_error_over_seeds():
     assert line.per_seed() == "28% (26%), 0% (0%)"
 
 
+def test_the_lead_compares_the_seeds_both_sources_ran():
+    # Ground truth on seeds 0-1, none on seeds 0-3: seeds 2-3 of none have no counterpart.
+    lead = plot_rl_results.paired_lead([96.0, 92.0], [49.0, 46.0, 50.0, 18.0])
+    assert lead == pytest.approx(46.5)  # not 94.0 - 40.75
+    assert plot_rl_results.paired_lead([80.0, 70.0], [60.0, 40.0]) == pytest.approx(25.0)
+
+
 def test_figure_is_written_whole(tmp_path):
     pytest.importorskip("matplotlib")
     out = plot_rl_results.plot_results(plot_rl_results.load_results(), tmp_path / "f" / "r.png")
