@@ -77,10 +77,14 @@ def paired_lead(ground_truth: Sequence[float], none: Sequence[float]) -> float:
     return float(np.mean(np.subtract(ground_truth[:n], none[:n])))
 
 
+def _half_up(x: float, step: str) -> Decimal:
+    return Decimal(repr(float(x))).quantize(Decimal(step), rounding=ROUND_HALF_UP)
+
+
 def one_decimal(x: float) -> str:
     """``x`` to one decimal, halves rounded up as tables do (``format`` rounds 67.25, a
     mean of four whole percentages, to even: 67.2)."""
-    return str(Decimal(repr(float(x))).quantize(Decimal("0.1"), rounding=ROUND_HALF_UP))
+    return str(_half_up(x, "0.1"))
 
 
 def format_mean(values: Sequence[float]) -> str:
@@ -205,7 +209,7 @@ def plot_results(lines: list[ResultLine], out: str | Path = DEFAULT_OUT, dpi: in
             ax.text(
                 101.5,
                 y,
-                f"{Decimal(repr(lead)).quantize(Decimal('1'), rounding=ROUND_HALF_UP):+}",
+                f"{_half_up(lead, '1'):+}",
                 va="center",
                 fontsize=8,
                 color="#2ca02c" if lead >= 20.0 else "black",

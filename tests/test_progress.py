@@ -38,6 +38,6 @@ def test_a_run_that_ends_past_its_total_reads_100_percent_and_nothing_left():
     log = ProgressLog(every_s=1e9, stream=io.StringIO())  # only the final line
     model.learn(total_timesteps=40, callback=log)
     assert model.num_timesteps == 64
-    assert log.lines == [log.lines[-1]] and log.lines[-1].startswith("64/40 steps (100%), ")
+    assert len(log.lines) == 1 and log.lines[0].startswith("64/40 steps (100%), ")
     assert "0 min left" in log.lines[-1]
     venv.close()
