@@ -261,6 +261,8 @@ class Im2Contact:
         self._flow: FlowSource | None = None if isinstance(flow_source, str) else flow_source
         self._cache: OrderedDict[bytes, torch.Tensor] = OrderedDict()
         self._cache_size = int(obj_ref_cache_size)
+        # Batch slot -> (a copy of the reference last seen there, its pixel, its key).
+        self._recent_refs: dict[int, tuple[np.ndarray, np.ndarray | None, bytes]] = {}
         if flow_margin is not None and int(flow_margin) < 0:
             raise ValueError(f"flow_margin must be None or >= 0, got {flow_margin}")
         self.flow_margin = None if flow_margin is None else int(flow_margin)
@@ -500,7 +502,7 @@ class Im2Contact:
             uv = self._uv("obj_ref_ee_uv", obj_ref_ee_uv, a.shape[0], ref_batched)
         # Keyed by the raw input: the same reference on every frame of an episode then skips
         # its checks, crop and normalization (~0.7 ms a frame) as well as the encoder.
-        keys = [_ref_key(a[i], None if uv is None else uv[i]) for i in range(a.shape[0])]
+        keys = [self._ref_key_of(i, a[i], None if uv is None else uv[i]) for i in range(a.shape[0])]
         missing: dict[bytes, int] = {}  # key -> first sample with it
         for i, key in enumerate(keys):
             if key in self._cache:
@@ -528,9 +530,31 @@ class Im2Contact:
             self._cache.popitem(last=False)
         return out.expand(B, -1, -1, -1) if out.shape[0] == 1 and B > 1 else out
 
+    def _ref_key_of(self, slot: int, ref: np.ndarray, uv: np.ndarray | None) -> bytes:
+        """:func:`_ref_key`, skipped when batch slot ``slot`` saw this very content last.
+
+        Comparing with the copy kept of the last reference costs ~0.03 ms where hashing a
+        240x320 one costs ~0.4 ms, and an episode passes the same reference on every frame.
+        A NaN never compares equal, so a reference holding one is hashed (and rejected).
+        """
+        seen = self._recent_refs.get(slot)
+        if (
+            seen is not None
+            and seen[0].dtype == ref.dtype
+            and seen[0].shape == ref.shape
+            and (seen[1] is None) == (uv is None)
+            and (uv is None or np.array_equal(seen[1], uv))
+            and np.array_equal(seen[0], ref)
+        ):
+            return seen[2]
+        key = _ref_key(ref, uv)
+        self._recent_refs[slot] = (ref.copy(), None if uv is None else uv.copy(), key)
+        return key
+
     def clear_cache(self) -> None:
         """Forget cached object-reference encodings."""
         self._cache.clear()
+        self._recent_refs.clear()
 
     # ---------------------------------------------------------------------------- predict
 

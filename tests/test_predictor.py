@@ -148,6 +148,34 @@ def test_obj_ref_encoding_is_cached_and_crop_equivalent(setup):
     np.testing.assert_array_equal(d, e)
 
 
+def test_a_repeated_reference_is_compared_not_rehashed(setup, monkeypatch):
+    import perception.predictor as predictor
+
+    _, _, im2c = setup
+    depth, ee, flow, ref, ref_uv = frames(1)
+    im2c.clear_cache()
+    hashed = []
+    real = predictor._ref_key
+    monkeypatch.setattr(predictor, "_ref_key", lambda r, uv: hashed.append(1) or real(r, uv))
+    a = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    b = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref.copy(), obj_ref_ee_uv=ref_uv)
+    assert len(hashed) == 1 and len(im2c._cache) == 1
+    np.testing.assert_array_equal(a, b)
+    im2c.predict(
+        depth[0], ee[0], flow=flow[0], obj_ref=ref.astype(np.float64), obj_ref_ee_uv=ref_uv
+    )
+    assert len(hashed) == 2 and len(im2c._cache) == 2  # another dtype: hashed, its own entry
+    ref[0, 0] += 0.25  # in place: the kept copy no longer matches
+    c = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    assert len(hashed) == 3 and len(im2c._cache) == 3
+    im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv + 1)
+    assert len(hashed) == 4  # the same reference at another pixel
+    im2c.clear_cache()
+    d = im2c.predict(depth[0], ee[0], flow=flow[0], obj_ref=ref, obj_ref_ee_uv=ref_uv)
+    assert len(hashed) == 5
+    np.testing.assert_array_equal(c, d)
+
+
 def test_a_cached_reference_is_still_checked_once_changed(setup):
     _, _, im2c = setup
     depth, ee, flow, ref, ref_uv = frames(1)
