@@ -44,11 +44,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 import contact_gym  # noqa: F401  (registers the envs)
 from contact_gym.config_overrides import override_values, parse_overrides, with_overrides
 from perception.atomic import atomic_path
-from perception.predictor import PRETRAINED, cpu_has_bf16_units
+from perception.predictor import PRETRAINED
 from perception.train import write_json
 from policies.agent_env import (
     AGENT_ENV_OPTIONS,
+    CONTACT_MODEL_PRECISIONS,
     MAP_KEYS,
+    contact_model_uses_bf16,
     default_image_size,
     make_agent_env,
     newest_frame,
@@ -374,6 +376,12 @@ def fill_from_training(args, trained: dict, out: Path) -> None:
             f"--model-weights needs --contact model; the agent in {out} was trained with "
             f"--contact {trained_contact}: pass --contact model to feed it the model's contacts"
         )
+    if args.contact_model_precision != "auto" and args.contact != "model":
+        raise EvalOnlyMismatch(
+            f"--contact-model-precision needs --contact model; the agent in {out} was trained "
+            f"with --contact {trained_contact}: pass --contact model to feed it the model's "
+            "contacts"
+        )
     same_model = args.contact == "model" and trained_contact == "model"
     if args.model_map is None:
         args.model_map = trained.get("model_map") if same_model else None
@@ -464,7 +472,9 @@ def evaluate_saved(args, out: Path) -> dict:
         model_map=model_map,
         model_weights=weights,
         contact_model_bf16=(
-            cpu_has_bf16_units() if args.contact == "model" and not args.blind_contacts else None
+            contact_model_uses_bf16(args.contact_model_precision)
+            if args.contact == "model" and not args.blind_contacts
+            else None
         ),
         seed=args.seed,
         bf16=args.bf16,
@@ -1122,6 +1132,15 @@ def build_parser() -> argparse.ArgumentParser:
         "fit 1.5x), slower without bfloat16 units (benchmarks/extractor_speed.py); a "
         "compute setting, not the agent's",
     )
+    parser.add_argument(
+        "--contact-model-precision",
+        choices=CONTACT_MODEL_PRECISIONS,
+        default="auto",
+        help="how --contact model runs its network: auto (default) bfloat16 autocast where "
+        "the CPU has bfloat16 units, float32 elsewhere; fp32 or bf16 force one (e.g. to "
+        "evaluate an agent as it was trained on another host; eval.json records "
+        "contact_model_bf16). A compute setting, not the agent's",
+    )
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument(
         "--blind-contacts",
@@ -1279,6 +1298,14 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--resume goes on training; --eval-only takes a trained agent")
     if args.bc_episodes and args.eval_only:
         parser.error("--bc-episodes is part of training; --eval-only takes a trained agent")
+    if args.contact_model_precision != "auto" and (
+        args.contact not in ("model", None) or (args.contact is None and not args.eval_only)
+    ):
+        # --eval-only may take --contact model from the training (checked there).
+        parser.error(
+            f"--contact-model-precision {args.contact_model_precision} sets how --contact "
+            f"model runs its network; --contact {args.contact or 'ground_truth'} runs none"
+        )
     if args.blind_contacts and not args.eval_only:
         parser.error(
             "--blind-contacts blanks a trained agent's contacts at test time: it needs "
@@ -1451,7 +1478,11 @@ def main(argv: list[str] | None = None) -> dict:
         contact=args.contact,
         model_map=args.model_map if args.contact == "model" else None,
         model_weights=args.model_weights,
-        contact_model_bf16=cpu_has_bf16_units() if args.contact == "model" else None,
+        contact_model_bf16=(
+            contact_model_uses_bf16(args.contact_model_precision)
+            if args.contact == "model"
+            else None
+        ),
         timesteps=args.timesteps,
         n_envs=args.n_envs,
         seed=args.seed,

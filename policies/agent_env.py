@@ -69,6 +69,7 @@ def make_agent_env(
     pool_touch: bool = False,
     privileged_critic: bool = False,
     blind_contacts: bool = False,
+    contact_model_precision: str = "auto",
 ):
     """The task env as the agent sees it: actions in [-1, 1], contact observations added.
 
@@ -106,7 +107,11 @@ def make_agent_env(
     any frame (:class:`~contact_gym.wrappers.BlindContacts`), a test-time ablation; needs
     contact observations and an agent acting alone (a residual's base would still read
     them). With ``contact="model"`` the network is not run (its output would be blanked).
+    ``contact_model_precision``: how ``contact="model"`` runs the network, ``"auto"`` (bf16
+    autocast where the CPU has bfloat16 units, float32 elsewhere), ``"fp32"`` or ``"bf16"``
+    (:func:`contact_model_uses_bf16`); a compute setting, ignored by the other sources.
     """
+    model_bf16 = contact_model_uses_bf16(contact_model_precision)
     if frame_stack < 1:
         raise ValueError(f"frame_stack must be at least 1, got {frame_stack}")
     if stack_vectors_only and frame_stack < 2:
@@ -146,10 +151,8 @@ def make_agent_env(
         env = gym.make(task, **configs, **kwargs)
     crop = {} if heatmap_crop is None else {"crop_size": tuple(heatmap_crop)}
     if contact == "model" and not blind_contacts:
-        # One thread per env process; bf16 autocast is ~1.5-2x faster where the CPU has bf16
-        # units and ~4x slower where it emulates them.
-        bf16 = cpu_has_bf16_units()
-        predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=bf16)
+        # One thread per env process.
+        predictor = Im2Contact.from_pretrained(model_weights, threads=1, bf16=model_bf16)
         env = Im2ContactObservation(
             env, source="model", predictor=predictor, model_map=model_map, **crop
         )
@@ -189,6 +192,28 @@ def make_agent_env(
     elif frame_stack > 1:
         env = FrameStackObservation(env, frame_stack, padding_type="reset")
     return env
+
+
+#: The values of :func:`make_agent_env`'s ``contact_model_precision``.
+CONTACT_MODEL_PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def contact_model_uses_bf16(precision: str = "auto") -> bool:
+    """Whether ``contact="model"`` runs its network under bfloat16 autocast.
+
+    ``"auto"``: bfloat16 where the CPU has bfloat16 units (:func:`~perception.predictor.
+    cpu_has_bf16_units`), which run it faster than float32 (env + model ~5% more steps/s
+    on an AVX512-BF16 host, the predictor 4.8 against 6.2 ms on an AMX one: docs/
+    benchmarks.md); without them oneDNN emulates bfloat16, ~3x slower. ``"fp32"`` /
+    ``"bf16"`` force one, e.g. to evaluate an agent as it was trained on another host (its
+    ``eval.json`` records ``contact_model_bf16``).
+    """
+    if precision not in CONTACT_MODEL_PRECISIONS:
+        raise ValueError(
+            f"contact_model_precision must be one of {', '.join(CONTACT_MODEL_PRECISIONS)}, "
+            f"got {precision!r}"
+        )
+    return cpu_has_bf16_units() if precision == "auto" else precision == "bf16"
 
 
 #: :func:`make_agent_env`'s options after ``task``, ``contact`` and ``image_size``: the

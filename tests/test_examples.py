@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from contact_gym.wrappers import BlindContacts
 from perception.predictor import cpu_has_bf16_units
 from policies import extractors
-from policies.agent_env import make_agent_env, newest_frame
+from policies.agent_env import contact_model_uses_bf16, make_agent_env, newest_frame
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
@@ -824,6 +824,16 @@ def test_eval_only_with_another_contact_source_keeps_the_training_result(tmp_pat
     assert trained["contact_model_bf16"] is None
     assert saved["success_rate"] == swapped["success_rate"] and saved["timesteps"] == 64
     assert json.loads((tmp_path / "eval.json").read_text()) == trained
+    # The model forced to float32, whatever this CPU has: recorded as run.
+    train_ppo.main(
+        ["--eval-only", "--contact", "model", "--model-map", "peaks", "--eval-episodes", "1"]
+        + ["--contact-model-precision", "fp32", "--no-video", *out]
+    )
+    saved = json.loads((tmp_path / "eval_model_peaks.json").read_text())
+    assert saved["contact_model_bf16"] is False
+    # Taken from the training, the source is ground truth: no network to run.
+    with pytest.raises(train_ppo.EvalOnlyMismatch, match="precision needs --contact model"):
+        train_ppo.main(["--eval-only", "--contact-model-precision", "fp32", "--no-video", *out])
     # Another checkpoint (here the shipped one by path) is another source, named after it.
     weights = (
         Path(train_ppo.__file__).resolve().parents[1] / "perception/weights/im2contact_small.pt"
@@ -971,6 +981,37 @@ def test_gap_side_probe_separates_what_tells_the_side_from_what_does_not(capsys)
     with pytest.raises(SystemExit):
         gap_side_probe.main(["--first-seed", "-1"])
     assert "--first-seed at least 0" in capsys.readouterr().err
+
+
+def test_contact_model_precision_chooses_the_predictors_autocast(monkeypatch):
+    assert contact_model_uses_bf16("fp32") is False and contact_model_uses_bf16("bf16") is True
+    for has_units in (False, True):
+        monkeypatch.setattr("policies.agent_env.cpu_has_bf16_units", lambda h=has_units: h)
+        assert contact_model_uses_bf16("auto") is has_units
+    with pytest.raises(ValueError, match="contact_model_precision must be one of auto, fp32"):
+        contact_model_uses_bf16("fp16")
+    with pytest.raises(ValueError, match="got 'half'"):
+        make_agent_env(
+            "BookInsertion-v0", "ground_truth", (120, 160), contact_model_precision="half"
+        )
+    for precision, bf16 in (("fp32", False), ("bf16", True)):
+        env = make_agent_env(
+            "ToolPoke-v0", "model", (240, 320), model_map="peaks", contact_model_precision=precision
+        )
+        wrapper = env
+        while not hasattr(wrapper, "predictor"):
+            wrapper = wrapper.env
+        assert wrapper.predictor.bf16 is bf16
+        env.close()
+
+
+def test_contact_model_precision_without_the_model_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--contact", "ground_truth", "--contact-model-precision", "fp32"])
+    assert "--contact ground_truth runs none" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--contact-model-precision", "bf16"])  # the default source: ground truth
+    assert "--contact-model-precision bf16" in capsys.readouterr().err
 
 
 def test_every_agent_env_keyword_is_a_script_option():
