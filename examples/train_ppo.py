@@ -150,6 +150,14 @@ SWITCH_SETTINGS = {
 }
 
 
+def contact_model_bf16(args) -> bool | None:
+    """What ``eval.json`` records as ``contact_model_bf16``: whether the contact model ran
+    under bfloat16 autocast (``--contact-model-precision``); None where no model ran."""
+    if args.contact != "model" or args.blind_contacts:
+        return None
+    return contact_model_uses_bf16(args.contact_model_precision)
+
+
 def image_size_from_args(args) -> tuple[int, int]:
     """``--image-size`` as given, else the contact source's default
     (:func:`~policies.agent_env.default_image_size`)."""
@@ -471,11 +479,7 @@ def evaluate_saved(args, out: Path) -> dict:
         contact=args.contact,
         model_map=model_map,
         model_weights=weights,
-        contact_model_bf16=(
-            contact_model_uses_bf16(args.contact_model_precision)
-            if args.contact == "model" and not args.blind_contacts
-            else None
-        ),
+        contact_model_bf16=contact_model_bf16(args),
         seed=args.seed,
         bf16=args.bf16,
         # The training's compute setting, which its train_seconds were measured with (an
@@ -1478,11 +1482,7 @@ def main(argv: list[str] | None = None) -> dict:
         contact=args.contact,
         model_map=args.model_map if args.contact == "model" else None,
         model_weights=args.model_weights,
-        contact_model_bf16=(
-            contact_model_uses_bf16(args.contact_model_precision)
-            if args.contact == "model"
-            else None
-        ),
+        contact_model_bf16=contact_model_bf16(args),
         timesteps=args.timesteps,
         n_envs=args.n_envs,
         seed=args.seed,

@@ -533,8 +533,8 @@ class Im2Contact:
     def _ref_key_of(self, slot: int, ref: np.ndarray, uv: np.ndarray | None) -> bytes:
         """:func:`_ref_key`, skipped when batch slot ``slot`` saw this very content last.
 
-        Comparing with the copy kept of the last reference costs ~0.03 ms where hashing a
-        240x320 one costs ~0.4 ms, and an episode passes the same reference on every frame.
+        Comparing with the copy kept of the last reference costs ~0.01-0.02 ms where hashing
+        a 240x320 one costs ~0.35 ms, and an episode passes the same reference on every frame.
         A NaN never compares equal, so a reference holding one is hashed (and rejected).
         """
         seen = self._recent_refs.get(slot)
