@@ -1179,9 +1179,10 @@ def with_training_defaults(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Turn the ``--task-config``/``--env-config`` items into overrides and refuse, as a usage
+    error naming the options, any combination that would fail later or mean nothing: before
+    the output folder is made and before the env subprocesses start."""
     try:
         args.task_config = parse_overrides(args.task_config)
         args.env_config = parse_overrides(args.env_config, "--env-config")
@@ -1332,6 +1333,12 @@ def main(argv: list[str] | None = None) -> dict:
                 f"--model-weights {args.model_weights}: no such file, nor a name of the "
                 f"shipped weights {sorted(PRETRAINED)}"
             )
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_options(parser, args)
     # The options as a training would take them (for --eval-only, only to name the folder).
     named = {
         k: v if getattr(args, k) is None else getattr(args, k) for k, v in TRAINING_DEFAULTS.items()
