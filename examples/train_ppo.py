@@ -1335,6 +1335,66 @@ def check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
             )
 
 
+def training_record(
+    args: argparse.Namespace,
+    checkpoint: Checkpoint | None,
+    warmup: CriticWarmup | None,
+    selector: BestCheckpoint | None,
+    init_configs: dict[str, dict],
+    train_s: float,
+    eval_s: float,
+) -> dict:
+    """What ``eval.json`` records of a training run besides its evaluation: every setting that
+    shaped the agent (so ``--eval-only`` can rebuild its env and a table can cite it), where it
+    resumed, what the warm-up and the selection did, and the seconds spent."""
+    return dict(
+        task=args.task,
+        contact=args.contact,
+        model_map=args.model_map if args.contact == "model" else None,
+        model_weights=args.model_weights,
+        contact_model_bf16=contact_model_bf16(args),
+        timesteps=args.timesteps,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        image_size=list(args.image_size),
+        heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
+        observe_target=args.observe_target,
+        frame_stack=args.frame_stack,
+        stack_vectors_only=args.stack_vectors_only,
+        hide_joint_velocities=args.hide_joint_velocities,
+        contact_memory=args.contact_memory,
+        pool_touch=args.pool_touch,
+        contact_offsets=args.contact_offsets,
+        recurrent=args.recurrent,
+        privileged_critic=args.privileged_critic,
+        separate_critic=args.separate_critic,
+        task_config=args.task_config,
+        env_config=args.env_config,
+        residual=args.residual,
+        residual_blind_base=args.residual_blind_base,
+        bc_episodes=args.bc_episodes,
+        teacher=args.teacher,
+        dagger_rounds=args.dagger_rounds,
+        learning_rate=args.learning_rate,
+        lr_schedule=args.lr_schedule,
+        target_kl=args.target_kl,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        freeze_normalization=args.freeze_normalization,
+        critic_warmup=args.critic_warmup,
+        checkpoint_every=args.checkpoint_every or None,
+        resumed_from=None if checkpoint is None else checkpoint.timesteps,
+        critic_warmup_updates=None if warmup is None else warmup.updates,
+        selection=None if selector is None else {"episodes": args.select_best, **selector.record()},
+        init_from=None if args.init_from is None else str(args.init_from),
+        **{"init_" + k: v for k, v in init_configs.items()},
+        bf16=args.bf16,
+        train_seconds=round(train_s, 1),
+        eval_seconds=round(eval_s, 1),
+    )
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -1485,50 +1545,9 @@ def main(argv: list[str] | None = None) -> dict:
     video = None if args.no_video else out / "eval.mp4"
     result = evaluate_both(model, venv, args, video)
     result.update(
-        task=args.task,
-        contact=args.contact,
-        model_map=args.model_map if args.contact == "model" else None,
-        model_weights=args.model_weights,
-        contact_model_bf16=contact_model_bf16(args),
-        timesteps=args.timesteps,
-        n_envs=args.n_envs,
-        seed=args.seed,
-        image_size=list(args.image_size),
-        heatmap_crop=None if args.heatmap_crop is None else list(args.heatmap_crop),
-        observe_target=args.observe_target,
-        frame_stack=args.frame_stack,
-        stack_vectors_only=args.stack_vectors_only,
-        hide_joint_velocities=args.hide_joint_velocities,
-        contact_memory=args.contact_memory,
-        pool_touch=args.pool_touch,
-        contact_offsets=args.contact_offsets,
-        recurrent=args.recurrent,
-        privileged_critic=args.privileged_critic,
-        separate_critic=args.separate_critic,
-        task_config=args.task_config,
-        env_config=args.env_config,
-        residual=args.residual,
-        residual_blind_base=args.residual_blind_base,
-        bc_episodes=args.bc_episodes,
-        teacher=args.teacher,
-        dagger_rounds=args.dagger_rounds,
-        learning_rate=args.learning_rate,
-        lr_schedule=args.lr_schedule,
-        target_kl=args.target_kl,
-        n_steps=args.n_steps,
-        batch_size=args.batch_size,
-        n_epochs=args.n_epochs,
-        freeze_normalization=args.freeze_normalization,
-        critic_warmup=args.critic_warmup,
-        checkpoint_every=args.checkpoint_every or None,
-        resumed_from=None if checkpoint is None else checkpoint.timesteps,
-        critic_warmup_updates=None if warmup is None else warmup.updates,
-        selection=None if selector is None else {"episodes": args.select_best, **selector.record()},
-        init_from=None if args.init_from is None else str(args.init_from),
-        **{"init_" + k: v for k, v in init_configs.items()},
-        bf16=args.bf16,
-        train_seconds=round(train_s, 1),
-        eval_seconds=round(time.perf_counter() - t0, 1),
+        training_record(
+            args, checkpoint, warmup, selector, init_configs, train_s, time.perf_counter() - t0
+        )
     )
     if clone is not None:
         result["bc"] = {**clone, "seconds": round(clone_s, 1)}
